@@ -1,1 +1,1 @@
-"""Robust battery dispatch on a 3-phase LinDistFlow feeder (the NeuRO paper's Appendix G case study)."""
+"""Robust battery dispatch on a 3-phase LinDistFlow feeder (NeuRO Appendix G)."""
