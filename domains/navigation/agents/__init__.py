@@ -1,0 +1,27 @@
+"""PPO + GRU baseline agents for MultiON: NoMap, OracleMap, OracleEgoMap, OracleEgoMap+aux."""
+
+from domains.navigation.agents.policy import AGENTS, NavPolicy, PolicyConfig, agent_spec
+from domains.navigation.agents.ppo import (
+    PPOConfig,
+    PPOTrainer,
+    evaluate_policy,
+    make_vector_env,
+    rollout_frames,
+    summarize,
+)
+from domains.navigation.agents.storage import RolloutStorage, compute_gae
+
+__all__ = [
+    "AGENTS",
+    "NavPolicy",
+    "PolicyConfig",
+    "PPOConfig",
+    "PPOTrainer",
+    "RolloutStorage",
+    "agent_spec",
+    "compute_gae",
+    "evaluate_policy",
+    "make_vector_env",
+    "rollout_frames",
+    "summarize",
+]
