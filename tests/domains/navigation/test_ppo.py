@@ -1,0 +1,293 @@
+"""Recurrent PPO: GAE, episode-boundary resets, sequence minibatches, learning, exact resume."""
+
+from __future__ import annotations
+
+import io
+
+import numpy as np
+import pytest
+import torch
+
+from domains.navigation.agents import (
+    NavPolicy,
+    PolicyConfig,
+    PPOConfig,
+    PPOTrainer,
+    RolloutStorage,
+    compute_gae,
+    evaluate_policy,
+    summarize,
+)
+from domains.navigation.agents.toy_env import ToyNavEnv
+
+torch.set_num_threads(1)
+
+SMALL = PolicyConfig(hidden=32, visual_dim=32, map_dim=32, goal_dim=8, action_dim=8)
+
+
+def toy(max_steps: int = 12) -> ToyNavEnv:
+    return ToyNavEnv(length=5, max_steps=max_steps)
+
+
+def make_policy(agent: str = "nomap", seed: int = 0) -> NavPolicy:
+    torch.manual_seed(seed)
+    return NavPolicy(toy().observation_space, 4, agent, SMALL)
+
+
+def test_gae_matches_hand_computation_with_done_in_middle() -> None:
+    g, lam = 0.9, 0.8
+    r = torch.tensor([[1.0], [2.0], [0.5], [-1.0]])
+    v = torch.tensor([[0.5], [1.0], [0.2], [0.3]])
+    d = torch.tensor([[0.0], [1.0], [0.0], [0.0]])  # episode ends after step 1
+    last = torch.tensor([0.7])
+    adv, ret = compute_gae(r, v, d, last, g, lam)
+    # by hand, backwards
+    d3 = -1.0 + g * 0.7 - 0.3
+    a3 = d3
+    d2 = 0.5 + g * 0.3 - 0.2
+    a2 = d2 + g * lam * a3
+    d1 = 2.0 - 1.0  # done: no bootstrap, no carry-over
+    a1 = d1
+    d0 = 1.0 + g * 1.0 - 0.5
+    a0 = d0 + g * lam * a1
+    expected = torch.tensor([[a0], [a1], [a2], [a3]])
+    assert torch.allclose(adv, expected, atol=1e-6)
+    assert torch.allclose(ret, expected + v, atol=1e-6)
+
+
+def test_gae_lambda_one_is_discounted_return_to_episode_end() -> None:
+    g = 0.95
+    r = torch.tensor([1.0, 0.0, 2.0, 1.0, 3.0])[:, None]
+    v = torch.rand(5, 1)
+    d = torch.tensor([0.0, 0.0, 1.0, 0.0, 0.0])[:, None]
+    last = torch.tensor([4.0])
+    _, ret = compute_gae(r, v, d, last, g, 1.0)
+    want = [1 + g * 0 + g * g * 2, 0 + g * 2, 2.0, 1 + g * 3 + g * g * 4, 3 + g * 4]
+    assert torch.allclose(ret[:, 0], torch.tensor(want), atol=1e-5)
+
+
+def test_zero_mask_resets_memory_exactly() -> None:
+    pol = make_policy()
+    space = toy().observation_space
+    T, B = 6, 2
+    obs = {
+        k: torch.as_tensor(np.stack([[space[k].sample() for _ in range(B)] for _ in range(T)]))
+        for k in pol.obs_keys
+    }
+    obs = {k: v.float() if k != "prev_action" else v.long() for k, v in obs.items()}
+    masks = torch.ones(T, B)
+    masks[3, 0] = 0.0  # env 0 starts a new episode at t = 3
+    h0 = torch.randn(B, SMALL.hidden)
+    with torch.no_grad():
+        logits, values, _, _ = pol.forward_seq(obs, h0, masks)
+        fresh, fresh_v, _, _ = pol.forward_seq(
+            {k: v[3:, :1] for k, v in obs.items()}, torch.zeros(1, SMALL.hidden), torch.ones(3, 1)
+        )
+        changed = {k: v.clone() for k, v in obs.items()}
+        changed["rgbd"][:3] = torch.rand_like(changed["rgbd"][:3])
+        logits2, values2, _, _ = pol.forward_seq(changed, h0, masks)
+    assert torch.allclose(logits[3:, :1], fresh, atol=1e-6)
+    assert torch.allclose(values[3:, :1], fresh_v, atol=1e-6)
+    # after the reset env 0 cannot depend on its previous episode; env 1 (no reset) does
+    assert torch.allclose(logits2[3:, 0], logits[3:, 0], atol=1e-6)
+    assert torch.allclose(values2[3:, 0], values[3:, 0], atol=1e-6)
+    assert not torch.allclose(values2[3:, 1], values[3:, 1], atol=1e-4)
+
+
+def test_rollout_masks_follow_episode_ends_and_replay_matches() -> None:
+    pol = make_policy()
+    cfg = PPOConfig(num_envs=4, rollout_len=40, num_minibatches=2)
+    tr = PPOTrainer(lambda: toy(max_steps=5), pol, cfg, seed=3, total_updates=1)
+    tr._begin_chunk(0)
+    episodes = tr.collect()
+    st = tr.storage
+    assert episodes and st.dones.sum() == len(episodes)
+    assert torch.equal(st.masks[0], torch.zeros(4))  # chunk start = episode start
+    assert torch.equal(st.masks[1:], 1.0 - st.dones[:-1])
+    # SAME_STEP autoreset: the observation after a done is a fresh reset (prev_action = none)
+    new_ep = st.masks == 0
+    assert bool((st.obs["prev_action"][new_ep] == 4).all())
+    assert bool((st.obs["prev_action"][~new_ep] != 4).all())
+    # replaying the stored sequences reproduces what the collector computed step by step
+    with torch.no_grad():
+        logits, values, _, _ = pol.forward_seq(st.obs, st.h0, st.masks)
+    logp = torch.log_softmax(logits, -1).gather(-1, st.actions[..., None])[..., 0]
+    assert torch.allclose(values, st.values, atol=1e-5)
+    assert torch.allclose(logp, st.logprobs, atol=1e-5)
+    tr.close()
+
+
+def test_truncation_is_bootstrapped_and_cuts_gae() -> None:
+    pol = make_policy()
+    with torch.no_grad():  # always turn right (never FOUND), constant value 2
+        pol.actor.weight.zero_()
+        pol.actor.bias.copy_(torch.tensor([-50.0, -50.0, -50.0, 50.0]))
+        pol.critic.weight.zero_()
+        pol.critic.bias.fill_(2.0)
+    cfg = PPOConfig(num_envs=2, rollout_len=9, num_minibatches=1, gamma=0.9)
+    tr = PPOTrainer(lambda: toy(max_steps=3), pol, cfg, seed=0, total_updates=1)
+    tr._begin_chunk(0)
+    tr.collect()
+    st = tr.storage
+    expected_dones = torch.zeros(9, 2)
+    expected_dones[[2, 5, 8]] = 1.0
+    assert torch.equal(st.dones, expected_dones)
+    want = torch.full((9, 2), -0.01) + 0.9 * 2.0 * expected_dones
+    assert torch.allclose(st.rewards, want, atol=1e-6)
+    tr.close()
+
+
+def test_minibatches_are_whole_sequences_partitioning_envs() -> None:
+    space = toy().observation_space
+    T, N = 5, 6
+    st = RolloutStorage(T, N, space, ("rgbd", "goal", "prev_action"), hidden=3)
+    for t in range(T):
+        obs = {
+            "rgbd": torch.zeros(N, *space["rgbd"].shape),
+            "goal": torch.zeros(N, 3),
+            "prev_action": torch.zeros(N, dtype=torch.long),
+        }
+        obs["rgbd"][:, 0, 0, 0] = t * 100 + torch.arange(N)  # tag = 100 t + env
+        st.insert_obs(t, obs, torch.ones(N))
+    st.actions[:] = torch.arange(T)[:, None] * 10 + torch.arange(N)[None]
+    st.h0[:] = torch.arange(N, dtype=torch.float32)[:, None]
+    seen: list[int] = []
+    for mb in st.minibatches(3, torch.Generator().manual_seed(0)):
+        idx = mb["env_idx"]
+        assert mb["obs"]["rgbd"].shape[:2] == (T, 2)
+        tags = mb["obs"]["rgbd"][:, :, 0, 0, 0]
+        assert torch.equal(tags, torch.arange(T)[:, None] * 100.0 + idx[None].float())
+        assert torch.equal(mb["actions"], torch.arange(T)[:, None] * 10 + idx[None])
+        assert torch.equal(mb["h0"][:, 0], idx.float())
+        seen += idx.tolist()
+    assert sorted(seen) == list(range(N))
+    with pytest.raises(ValueError, match="num_minibatches"):
+        next(st.minibatches(4))
+
+
+def uniform_policy() -> NavPolicy:
+    pol = make_policy()
+    with torch.no_grad():
+        pol.actor.weight.zero_()
+        pol.actor.bias.zero_()
+    return pol
+
+
+def test_short_ppo_run_beats_random_policy() -> None:
+    pol = make_policy("nomap", seed=0)
+    cfg = PPOConfig(num_envs=8, rollout_len=32, num_minibatches=2, lr=5e-3)
+    tr = PPOTrainer(toy, pol, cfg, seed=0, total_updates=40)
+    tr.train()
+    tr.close()
+    trained = evaluate_policy(pol, toy, episodes=128, num_envs=8, seed=11)
+    rand = evaluate_policy(uniform_policy(), toy, episodes=128, num_envs=8, seed=11)
+    rt = np.array([e["return"] for e in trained])
+    rr = np.array([e["return"] for e in rand])
+    # Welch t statistic well above 3 (fixed seeds: deterministic)
+    t_stat = (rt.mean() - rr.mean()) / np.sqrt(rt.var() / len(rt) + rr.var() / len(rr))
+    assert t_stat > 3.0, (rt.mean(), rr.mean())
+    assert rt.mean() > rr.mean() + 1.0
+    s_trained = summarize(trained, ["success"])["success_mean"]
+    s_rand = summarize(rand, ["success"])["success_mean"]
+    assert s_trained > 0.6 > s_rand
+
+
+def test_resume_from_checkpoint_equals_uninterrupted_run() -> None:
+    cfg = PPOConfig(num_envs=4, rollout_len=16, num_minibatches=2, chunk_updates=2)
+
+    def fresh() -> PPOTrainer:
+        return PPOTrainer(
+            toy, make_policy("oracleegomap_aux", seed=5), cfg, seed=7, total_updates=4
+        )
+
+    a = fresh()
+    a.train()
+    b = fresh()
+    saved: list[bytes] = []
+
+    def save(tr: PPOTrainer) -> None:
+        buf = io.BytesIO()
+        torch.save(tr.state_dict(), buf)
+        saved.append(buf.getvalue())
+
+    b.train_update()
+    b.train_update()
+    save(b)
+    c = fresh()  # a new process: fresh objects, state only from the checkpoint
+    c.load_state_dict(torch.load(io.BytesIO(saved[0]), weights_only=False))
+    assert c.update_idx == 2
+    c.train()
+    for (na, pa), (_, pc) in zip(
+        a.policy.state_dict().items(), c.policy.state_dict().items(), strict=True
+    ):
+        assert torch.equal(pa, pc), na
+    assert [r["ep_return"] for r in a.rows if "ep_return" in r] == [
+        r["ep_return"] for r in c.rows if "ep_return" in r
+    ]
+    assert len(c.rows) == 4
+    # and different seeds really give different runs
+    d = PPOTrainer(toy, make_policy("oracleegomap_aux", seed=5), cfg, seed=8, total_updates=4)
+    d.train()
+    assert not torch.equal(d.policy.actor.weight, a.policy.actor.weight)
+    for tr in (a, b, c, d):
+        tr.close()
+
+
+def test_checkpoint_with_other_config_is_rejected() -> None:
+    cfg = PPOConfig(num_envs=2, rollout_len=4, num_minibatches=1, chunk_updates=1)
+    a = PPOTrainer(toy, make_policy(), cfg, seed=0, total_updates=1)
+    a.train()
+    other = PPOTrainer(toy, make_policy(), cfg, seed=1, total_updates=1)
+    with pytest.raises(ValueError, match="seed"):
+        other.load_state_dict(a.state_dict())
+    a.close()
+    other.close()
+
+
+def test_aux_heads_get_gradients_only_in_aux_agent() -> None:
+    cfg = PPOConfig(num_envs=2, rollout_len=8, num_minibatches=1)
+    for agent in ("nomap", "oraclemap", "oracleegomap", "oracleegomap_aux"):
+        pol = make_policy(agent)
+        tr = PPOTrainer(toy, pol, cfg, seed=0, total_updates=1)
+        tr._begin_chunk(0)
+        tr.collect()
+        mb = next(tr.storage.minibatches(1))
+        assert bool(mb["aux_valid"].all())  # the toy env labels every step
+        out = tr.losses(mb, 0.2, 0.0, 1.0)
+        aux_params = [n for n, _ in pol.named_parameters() if n.startswith("aux_")]
+        if agent != "oracleegomap_aux":
+            assert aux_params == [] and not any(k.startswith("aux_") for k in out)
+            tr.close()
+            continue
+        assert set(aux_params) >= {"aux_seen.weight", "aux_direction.weight", "aux_distance.weight"}
+        # the auxiliary losses alone reach the aux heads and the GRU, but not the actor
+        pol.zero_grad()
+        (out["aux_seen"] + out["aux_direction"] + out["aux_distance"]).backward()
+        for name in ("aux_seen.weight", "aux_direction.weight", "aux_distance.weight"):
+            assert pol.get_parameter(name).grad.abs().sum() > 0, name
+        assert pol.gru.weight_ih_l0.grad.abs().sum() > 0
+        assert pol.actor.weight.grad is None or pol.actor.weight.grad.abs().sum() == 0
+        # the PPO losses alone do not touch the aux heads
+        pol.zero_grad()
+        out = tr.losses(mb, 0.2, 0.0, 1.0)
+        (out["policy_loss"] + out["value_loss"] - out["entropy"]).backward()
+        g = pol.aux_seen.weight.grad
+        assert g is None or g.abs().sum() == 0
+        tr.close()
+
+
+def test_bad_config_errors_name_the_key() -> None:
+    with pytest.raises(ValueError, match="num_minibatches"):
+        PPOConfig(num_envs=8, num_minibatches=3)
+    with pytest.raises(ValueError, match="rollout_len"):
+        PPOConfig(rollout_len=0)
+    with pytest.raises(ValueError, match="gae_lambda"):
+        PPOConfig(gae_lambda=1.5)
+    with pytest.raises(ValueError, match="lr"):
+        PPOConfig(lr=float("nan"))
+    with pytest.raises(ValueError, match="hidden"):
+        PolicyConfig(hidden=0)
+    with pytest.raises(TypeError, match="bogus"):
+        PPOConfig(bogus=1)  # type: ignore[call-arg]
+    with pytest.raises(ValueError, match="total_updates"):
+        PPOTrainer(toy, make_policy(), PPOConfig(), seed=0, total_updates=0)
