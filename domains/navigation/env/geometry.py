@@ -1,0 +1,186 @@
+"""Static per-layout geometry: geodesic distance fields, view-cone tables and crop index tables.
+
+Everything here depends only on the wall map (and on a few view parameters), so it is computed
+once per layout and cached; the environment's per-step work reduces to flat-index gathers into
+padded arrays. Coordinates follow minigrid: a cell is (x, y), x = column, y = row (down), and
+headings are 0 = +x (east), 1 = +y (south), 2 = -x (west), 3 = -y (north).
+"""
+
+from __future__ import annotations
+
+import math
+from collections import OrderedDict
+from dataclasses import dataclass
+
+import numpy as np
+
+from domains.navigation.layouts import Layout
+
+# Forward and right unit vectors (dx, dy) for each heading; right = forward rotated clockwise.
+FORWARD = np.array([(1, 0), (0, 1), (-1, 0), (0, -1)], dtype=np.int64)
+RIGHT = np.array([(0, 1), (-1, 0), (0, -1), (1, 0)], dtype=np.int64)
+
+
+def bfs_distance_field(walls: np.ndarray, source: tuple[int, int]) -> np.ndarray:
+    """Geodesic (4-connected, walls block) distance in cells from ``source`` = (x, y) to every
+    cell; ``inf`` for walls and unreachable cells. Vectorised frontier expansion."""
+    h, w = walls.shape
+    sx, sy = int(source[0]), int(source[1])
+    if not (0 <= sx < w and 0 <= sy < h):
+        raise ValueError(f"source {source} outside the {w}x{h} grid")
+    dist = np.full((h, w), np.inf, dtype=np.float32)
+    if walls[sy, sx]:
+        return dist
+    free = ~walls
+    visited = np.zeros((h, w), dtype=bool)
+    frontier = np.zeros((h, w), dtype=bool)
+    frontier[sy, sx] = True
+    d = 0
+    while frontier.any():
+        dist[frontier] = d
+        visited |= frontier
+        nxt = np.zeros_like(frontier)
+        nxt[1:, :] |= frontier[:-1, :]
+        nxt[:-1, :] |= frontier[1:, :]
+        nxt[:, 1:] |= frontier[:, :-1]
+        nxt[:, :-1] |= frontier[:, 1:]
+        frontier = nxt & free & ~visited
+        d += 1
+    return dist
+
+
+def segment_cells(dx: float, dy: float, samples_per_cell: int = 16) -> set[tuple[int, int]]:
+    """Cells (offsets from the start cell) that the open segment from the start cell's centre to
+    the centre of cell (dx, dy) passes through, excluding both end cells.
+
+    Conservative supercover: points are sampled densely along the segment and nudged by a tiny
+    epsilon in each diagonal direction, so a segment through a cell corner counts both cells.
+    """
+    length = math.hypot(dx, dy)
+    n = max(2, int(math.ceil(length * samples_per_cell)))
+    eps = 1e-6
+    cells: set[tuple[int, int]] = set()
+    for i in range(1, n):
+        t = i / n
+        px, py = 0.5 + t * dx, 0.5 + t * dy
+        for ex in (-eps, eps):
+            for ey in (-eps, eps):
+                cells.add((math.floor(px + ex), math.floor(py + ey)))
+    cells.discard((0, 0))
+    cells.discard((int(dx), int(dy)))
+    return cells
+
+
+@dataclass(frozen=True)
+class ViewCone:
+    """Relative cells inside the view cone of each heading plus, per cell, the cells between it
+    and the agent (padded with offset (0, 0), the agent's own cell, which is never a wall)."""
+
+    targets: tuple[np.ndarray, ...]  # per heading: (N, 2) int offsets (dx, dy)
+    between: tuple[np.ndarray, ...]  # per heading: (N, L, 2) int offsets
+
+    @staticmethod
+    def build(fov_deg: float, radius: float) -> ViewCone:
+        half = math.radians(fov_deg) / 2.0
+        r = int(math.floor(radius))
+        base: list[tuple[int, int]] = []  # (forward, right) in the agent frame
+        for f in range(0, r + 1):
+            for s in range(-r, r + 1):
+                dist = math.hypot(f, s)
+                if dist > radius or (f == 0 and s == 0):
+                    continue
+                # A cell is in the cone when any part of it can be: centre bearing within the
+                # half-FOV plus the cell's angular half-width.
+                bearing = abs(math.atan2(s, f))
+                if bearing <= half + math.atan2(0.5, dist):
+                    base.append((f, s))
+        targets, between = [], []
+        for h in range(4):
+            fw, rt = FORWARD[h], RIGHT[h]
+            offs = [(int(f * fw[0] + s * rt[0]), int(f * fw[1] + s * rt[1])) for f, s in base]
+            segs = [sorted(segment_cells(dx, dy)) for dx, dy in offs]
+            width = max(1, max((len(s) for s in segs), default=1))
+            tab = np.zeros((len(offs), width, 2), dtype=np.int64)
+            for i, seg in enumerate(segs):
+                if seg:
+                    tab[i, : len(seg)] = np.array(seg, dtype=np.int64)
+            targets.append(np.array(offs, dtype=np.int64).reshape(-1, 2))
+            between.append(tab)
+        return ViewCone(targets=tuple(targets), between=tuple(between))
+
+
+def crop_offsets(size: int) -> tuple[np.ndarray, ...]:
+    """Per heading, (S, S) world offsets (dx, dy) of an egocentric heading-up crop: the agent is
+    at pixel (S//2, S//2), row 0 is furthest ahead, column S-1 is furthest to the right."""
+    c = size // 2
+    rows, cols = np.meshgrid(np.arange(size), np.arange(size), indexing="ij")
+    fwd = c - rows
+    right = cols - c
+    out = []
+    for h in range(4):
+        dx = fwd * FORWARD[h, 0] + right * RIGHT[h, 0]
+        dy = fwd * FORWARD[h, 1] + right * RIGHT[h, 1]
+        out.append(np.stack([dx, dy], axis=-1))
+    return tuple(out)
+
+
+class LayoutGeometry:
+    """Cached static arrays of one layout, padded by ``pad`` cells of wall on every side so that
+    crops and view-cone gathers never index out of bounds."""
+
+    def __init__(self, layout: Layout, pad: int) -> None:
+        self.layout = layout
+        self.pad = int(pad)
+        self.height, self.width = layout.walls.shape
+        self.padded_height = self.height + 2 * self.pad
+        self.padded_width = self.width + 2 * self.pad
+        walls = np.ones((self.padded_height, self.padded_width), dtype=bool)
+        walls[self.pad : self.pad + self.height, self.pad : self.pad + self.width] = layout.walls
+        self.walls_padded = walls
+        self.walls_flat = walls.reshape(-1)
+        inside = np.zeros_like(walls)
+        inside[self.pad : self.pad + self.height, self.pad : self.pad + self.width] = True
+        self.inside_flat = inside.reshape(-1)
+        self._fields: dict[tuple[int, int], np.ndarray] = {}
+        self._rays: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}
+        self.free_cells = layout.free_cells()
+
+    def flat_index(self, x: int, y: int) -> int:
+        """Flat index of cell (x, y) in the padded arrays."""
+        return (y + self.pad) * self.padded_width + (x + self.pad)
+
+    def flat_offsets(self, offsets: np.ndarray) -> np.ndarray:
+        """Convert (..., 2) (dx, dy) offsets to flat offsets in the padded arrays."""
+        return offsets[..., 1] * self.padded_width + offsets[..., 0]
+
+    def distance_field(self, cell: tuple[int, int]) -> np.ndarray:
+        """(H, W) geodesic distances from ``cell``; memoised per cell (read-only array)."""
+        key = (int(cell[0]), int(cell[1]))
+        field = self._fields.get(key)
+        if field is None:
+            field = bfs_distance_field(self.layout.walls, key)
+            field.setflags(write=False)
+            self._fields[key] = field
+        return field
+
+    def geodesic(self, a: tuple[int, int], b: tuple[int, int]) -> float:
+        """Geodesic distance in cells between cells a and b (symmetric)."""
+        return float(self.distance_field(b)[int(a[1]), int(a[0])])
+
+
+_GEOMETRY_CACHE: OrderedDict[tuple[str, int], LayoutGeometry] = OrderedDict()
+_GEOMETRY_CACHE_SIZE = 256
+
+
+def layout_geometry(layout: Layout, pad: int) -> LayoutGeometry:
+    """Process-wide LRU cache of LayoutGeometry by (layout key, padding)."""
+    key = (layout.key, int(pad))
+    geo = _GEOMETRY_CACHE.get(key)
+    if geo is None:
+        geo = LayoutGeometry(layout, pad)
+        _GEOMETRY_CACHE[key] = geo
+        while len(_GEOMETRY_CACHE) > _GEOMETRY_CACHE_SIZE:
+            _GEOMETRY_CACHE.popitem(last=False)
+    else:
+        _GEOMETRY_CACHE.move_to_end(key)
+    return geo

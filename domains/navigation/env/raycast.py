@@ -1,0 +1,164 @@
+"""A small vectorised column raycaster giving an egocentric first-person RGB-D image of a grid.
+
+Geometry: walls are 1 cell high, the camera sits at half wall height in the centre of the agent's
+cell, pixels are square (vertical focal length = horizontal one). Because the camera is at half
+height, the depth of a floor / ceiling pixel depends only on its row, and a pixel shows a wall
+exactly when the wall is nearer than that row's floor depth; so depth = min(wall depth of the
+column, floor depth of the row). Wall depths per (cell, heading, column) are static per layout
+and computed once with a batched DDA; objects (upright cylinders) are composited per step.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from domains.navigation.env.geometry import FORWARD, RIGHT, LayoutGeometry
+
+WALL_RGB = np.array([[0.62, 0.60, 0.56], [0.47, 0.45, 0.42]], dtype=np.float32)  # by hit side
+FLOOR_RGB = np.array([0.30, 0.26, 0.22], dtype=np.float32)
+CEILING_RGB = np.array([0.80, 0.82, 0.86], dtype=np.float32)
+
+
+class Camera:
+    """Pinhole camera parameters and per-row / per-column constants."""
+
+    def __init__(
+        self,
+        width: int = 32,
+        height: int = 24,
+        hfov_deg: float = 79.0,
+        max_depth: float = 10.0,
+        object_radius: float = 0.3,
+        object_height: float = 0.8,
+    ) -> None:
+        self.width = int(width)
+        self.height = int(height)
+        self.hfov_deg = float(hfov_deg)
+        self.max_depth = float(max_depth)
+        self.object_radius = float(object_radius)
+        self.object_height = float(object_height)
+        self.focal = (self.width / 2.0) / math.tan(math.radians(self.hfov_deg) / 2.0)
+        # Column ray directions in the agent frame: forward 1, right u / focal.
+        u = np.arange(self.width, dtype=np.float64) + 0.5 - self.width / 2.0
+        self.column_slope = u / self.focal
+        self.column_centres = np.arange(self.width, dtype=np.float32) + 0.5
+        v = np.arange(self.height, dtype=np.float64) + 0.5 - self.height / 2.0
+        self.row_v = v.astype(np.float32)
+        with np.errstate(divide="ignore"):
+            row_depth = self.focal * 0.5 / np.abs(v)
+        self.row_depth = np.minimum(row_depth, 1e6).astype(np.float32)  # floor/ceiling depth
+        self.lower_half = (v > 0)[:, None]  # floor rows (below the horizon)
+
+    @property
+    def key(self) -> tuple:
+        return (self.width, self.height, self.hfov_deg)
+
+    def wall_table(self, geo: LayoutGeometry) -> tuple[np.ndarray, np.ndarray]:
+        """(H, W, 4, ncols) perpendicular wall depth and hit side for every free cell and heading,
+        cached on the geometry object."""
+        cached = geo._rays.get(self.key)
+        if cached is not None:
+            return cached
+        walls = geo.layout.walls
+        gh, gw = walls.shape
+        cells = geo.free_cells  # (N, 2) x, y
+        n = len(cells)
+        # Ray set: N cells x 4 headings x ncols columns.
+        px = np.repeat(cells[:, 0].astype(np.float64) + 0.5, 4 * self.width)
+        py = np.repeat(cells[:, 1].astype(np.float64) + 0.5, 4 * self.width)
+        heading = np.tile(np.repeat(np.arange(4), self.width), n)
+        slope = np.tile(self.column_slope, 4 * n)
+        rdx = FORWARD[heading, 0] + RIGHT[heading, 0] * slope
+        rdy = FORWARD[heading, 1] + RIGHT[heading, 1] * slope
+        mx = np.floor(px).astype(np.int64)
+        my = np.floor(py).astype(np.int64)
+        with np.errstate(divide="ignore"):
+            ddx = np.where(rdx == 0, np.inf, np.abs(1.0 / np.where(rdx == 0, 1.0, rdx)))
+            ddy = np.where(rdy == 0, np.inf, np.abs(1.0 / np.where(rdy == 0, 1.0, rdy)))
+        stepx = np.where(rdx < 0, -1, 1)
+        stepy = np.where(rdy < 0, -1, 1)
+        sdx = np.where(rdx < 0, (px - mx) * ddx, (mx + 1.0 - px) * ddx)
+        sdy = np.where(rdy < 0, (py - my) * ddy, (my + 1.0 - py) * ddy)
+        depth = np.zeros(len(px))
+        side = np.zeros(len(px), dtype=np.uint8)
+        active = np.ones(len(px), dtype=bool)
+        for _ in range(2 * (gh + gw)):
+            if not active.any():
+                break
+            go_x = active & (sdx < sdy)
+            go_y = active & ~go_x
+            mx[go_x] += stepx[go_x]
+            my[go_y] += stepy[go_y]
+            np.clip(mx, 0, gw - 1, out=mx)
+            np.clip(my, 0, gh - 1, out=my)
+            hit = active & walls[my, mx]
+            depth[hit & go_x] = sdx[hit & go_x]
+            depth[hit & go_y] = sdy[hit & go_y]
+            side[hit & go_y] = 1
+            sdx[go_x & ~hit] += ddx[go_x & ~hit]
+            sdy[go_y & ~hit] += ddy[go_y & ~hit]
+            active &= ~hit
+        table_depth = np.full((gh, gw, 4, self.width), np.inf, dtype=np.float32)
+        table_side = np.zeros((gh, gw, 4, self.width), dtype=np.uint8)
+        table_depth[cells[:, 1], cells[:, 0]] = depth.reshape(n, 4, self.width)
+        table_side[cells[:, 1], cells[:, 0]] = side.reshape(n, 4, self.width)
+        table_depth.setflags(write=False)
+        table_side.setflags(write=False)
+        geo._rays[self.key] = (table_depth, table_side)
+        return table_depth, table_side
+
+    def render(
+        self,
+        wall_depth: np.ndarray,
+        wall_side: np.ndarray,
+        agent_xy: tuple[int, int],
+        heading: int,
+        object_xy: np.ndarray,
+        object_rgb: np.ndarray,
+    ) -> np.ndarray:
+        """Compose a (4, H, W) float32 RGB-D image in [0, 1] from one column table row plus the
+        objects (``object_xy`` (n, 2) cells, ``object_rgb`` (n, 3) in [0, 1])."""
+        depth = np.minimum(self.row_depth[:, None], wall_depth[None, :])  # (H, W)
+        is_wall = self.row_depth[:, None] > wall_depth[None, :]
+        base = np.where(self.lower_half, FLOOR_RGB[:, None, None], CEILING_RGB[:, None, None])
+        rgb = np.where(is_wall[None], WALL_RGB[wall_side].T[:, None, :], base)  # (3, H, W)
+        if len(object_xy):
+            self._draw_objects(rgb, depth, agent_xy, heading, object_xy, object_rgb)
+        shade = 1.0 - 0.6 * np.minimum(depth / self.max_depth, 1.0)
+        out = np.empty((4, self.height, self.width), dtype=np.float32)
+        np.multiply(rgb, shade[None], out=out[:3])
+        np.minimum(depth / self.max_depth, 1.0, out=out[3])
+        return out
+
+    def _draw_objects(
+        self,
+        rgb: np.ndarray,
+        depth: np.ndarray,
+        agent_xy: tuple[int, int],
+        heading: int,
+        object_xy: np.ndarray,
+        object_rgb: np.ndarray,
+    ) -> None:
+        rel = object_xy - np.asarray(agent_xy)
+        f = rel @ FORWARD[heading]
+        s = rel @ RIGHT[heading]
+        for i in np.nonzero(f > 0)[0]:
+            fi = float(f[i])
+            centre = self.width / 2.0 + self.focal * float(s[i]) / fi
+            half_w = self.focal * self.object_radius / fi
+            c0 = max(0, int(math.floor(centre - half_w)))
+            c1 = min(self.width, int(math.ceil(centre + half_w)))
+            if c0 >= c1:
+                continue
+            top = self.focal * (0.5 - self.object_height) / fi  # screen v of the object's top
+            bottom = self.focal * 0.5 / fi  # screen v of its base on the floor
+            rows = (self.row_v > top) & (self.row_v < bottom)
+            cols = np.abs(self.column_centres[c0:c1] - centre) < half_w
+            mask = rows[:, None] & cols[None, :] & (depth[:, c0:c1] > fi)
+            if not mask.any():
+                continue
+            depth[:, c0:c1][mask] = fi
+            for ch in range(3):
+                rgb[ch, :, c0:c1][mask] = object_rgb[i, ch]
