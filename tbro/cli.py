@@ -1,0 +1,84 @@
+"""The ``tbro`` command line: ``tbro list`` and ``tbro run DOMAIN [--preset] [--set k=v] ...``."""
+
+from __future__ import annotations
+
+import argparse
+import datetime as _dt
+import json
+import sys
+from pathlib import Path
+from typing import Any
+
+from tbro.config import parse_value
+from tbro.registry import available_domains, get_domain
+
+
+def _parse_overrides(sets: list[str], extra: list[str]) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for item in sets:
+        key, eq, value = item.partition("=")
+        if not eq or not key:
+            raise SystemExit(f"error: --set expects key=value, got {item!r}")
+        out[key.replace("-", "_")] = parse_value(value)
+    i = 0
+    while i < len(extra):
+        tok = extra[i]
+        if not tok.startswith("--"):
+            raise SystemExit(f"error: unexpected argument {tok!r} (use --key value or --set k=v)")
+        key = tok[2:]
+        if "=" in key:
+            key, value = key.split("=", 1)
+            i += 1
+        elif i + 1 < len(extra) and not extra[i + 1].startswith("--"):
+            value, i = extra[i + 1], i + 2
+        else:
+            value, i = "true", i + 1
+        out[key.replace("-", "_")] = parse_value(value)
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="tbro", description="Task-based robust optimization")
+    sub = parser.add_subparsers(dest="cmd", required=True)
+    sub.add_parser("list", help="list the installed domains")
+    run = sub.add_parser("run", help="run a domain's experiment",
+                         epilog="Any further --key value pair sets that config key.")
+    run.add_argument("domain", help="domain name (see `tbro list`) or module:Class")
+    run.add_argument("--preset", default="quick", help="preset name (default: quick)")
+    run.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                     help="override a config key (repeatable)")
+    run.add_argument("--out", default=None, help="run folder (default: runs/DOMAIN-PRESET-TIME)")
+    run.add_argument("--no-progress", action="store_true", help="disable progress bars")
+    args, extra = parser.parse_known_args(argv)
+    if args.cmd == "list":
+        if extra:
+            parser.error(f"unrecognized arguments: {' '.join(extra)}")
+        for name, target in available_domains().items():
+            try:
+                doc = (get_domain(name).__doc__ or "").strip().splitlines()[0]
+            except Exception as exc:  # noqa: BLE001 - a broken plug-in must not hide the others
+                doc = f"(failed to load: {exc})"
+            print(f"{name:14s} {doc}  [{target}]")
+        return 0
+    try:
+        cls = get_domain(args.domain)
+        overrides = _parse_overrides(args.set, extra)
+        domain = cls.from_preset(args.preset, overrides)
+    except (KeyError, ValueError, TypeError) as exc:
+        print(f"error: {exc.args[0] if exc.args else exc}", file=sys.stderr)
+        return 2
+    stamp = _dt.datetime.now().strftime("%Y%m%d-%H%M%S")
+    run_dir = Path(args.out or f"runs/{cls.name}-{args.preset}-{stamp}")
+    print(f"tbro: running {cls.name} (preset {args.preset}) into {run_dir}", flush=True)
+    result = domain.run(run_dir, progress=not args.no_progress)
+    table = run_dir / "summary.md"
+    if table.exists():
+        print(table.read_text())
+    elif result:
+        print(json.dumps(result, indent=2, default=str))
+    print(f"tbro: results written to {run_dir}")
+    return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    raise SystemExit(main())

@@ -1,0 +1,175 @@
+"""``RobustLayer``: a (robust) convex problem as a batched torch module with implicit gradients."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import cvxpy as cp
+import diffcp
+import torch
+from torch import nn
+
+from tbro.layers.backend import BACKENDS, LayerBackend
+
+SOLVER_ERRORS: tuple[type[BaseException], ...] = (diffcp.SolverError, cp.error.SolverError,
+                                                 ArithmeticError)
+# SCS (through diffcp) reports infeasibility as an error, which the layer turns into a per-member
+# NaN + mask; diffcp's Clarabel path can return an infeasible member's iterate silently.
+DEFAULT_SOLVER_ARGS: dict[str, Any] = {"solve_method": "SCS", "eps_abs": 1e-7, "eps_rel": 1e-7,
+                                       "max_iters": 50000}
+
+
+@dataclass
+class LayerResult:
+    """Output of a :class:`RobustLayer` call.
+
+    ``solution`` holds one tensor per requested variable, ``value`` the optimal objective values
+    and ``ok`` a boolean mask; members whose solve failed have NaN rows and ``ok = False``.
+    """
+
+    solution: tuple[torch.Tensor, ...]
+    value: torch.Tensor
+    ok: torch.Tensor
+
+    def __iter__(self):
+        return iter(self.solution)
+
+    def __getitem__(self, i: int) -> torch.Tensor:
+        return self.solution[i]
+
+
+class RobustLayer(nn.Module):
+    """Differentiable solution map of a DPP cvxpy problem (typically a robust counterpart).
+
+    Batching follows cvxpylayers: each input tensor has the parameter's shape, optionally with a
+    leading batch dimension; unbatched inputs are broadcast. Outputs carry the batch dimension
+    iff some input did. The optimal value is returned through an epigraph variable, so its
+    gradient is exact too. Solver arguments set here are defaults; a call may override them.
+    """
+
+    def __init__(self, problem: cp.Problem, parameters: Sequence[cp.Parameter],
+                 variables: Sequence[cp.Variable], backend: str | type[LayerBackend] = "cvxpylayers",
+                 solver_args: dict[str, Any] | None = None) -> None:
+        super().__init__()
+        if not isinstance(problem, cp.Problem):
+            raise TypeError(f"problem must be a cvxpy Problem, got {type(problem).__name__}")
+        if not problem.is_dcp(dpp=True):
+            raise ValueError("problem must be DPP (problem.is_dcp(dpp=True) is False): each "
+                             "parameter may multiply a variable at most once and enter affinely")
+        params = list(parameters)
+        pids = {p.id for p in problem.parameters()}
+        for p in params:
+            if not isinstance(p, cp.Parameter):
+                raise TypeError(f"parameters must be cvxpy Parameters, got {type(p).__name__}")
+            if p.id not in pids:
+                raise ValueError(f"parameter '{p.name()}' does not appear in problem")
+        missing = [p.name() for p in problem.parameters() if p.id not in {q.id for q in params}]
+        if missing:
+            raise ValueError(f"problem parameters {missing} are not listed in parameters")
+        vids = {v.id for v in problem.variables()}
+        for v in variables:
+            if not isinstance(v, cp.Variable) or v.id not in vids:
+                raise ValueError(f"variables must be cvxpy Variables of problem, got {v!r}")
+        self.problem = problem
+        self.parameters_ = params
+        self.variables_ = list(variables)
+        self._tau = cp.Variable(name="epigraph_value")
+        f = problem.objective.expr
+        if isinstance(problem.objective, cp.Minimize):
+            epi = cp.Problem(cp.Minimize(self._tau), [*problem.constraints, f <= self._tau])
+        else:
+            epi = cp.Problem(cp.Maximize(self._tau), [*problem.constraints, f >= self._tau])
+        self.solver_args = {**DEFAULT_SOLVER_ARGS, **(solver_args or {})}
+        backend_cls = BACKENDS[backend] if isinstance(backend, str) else backend
+        if isinstance(backend, str) and backend not in BACKENDS:
+            raise ValueError(f"backend must be one of {sorted(BACKENDS)}, got {backend!r}")
+        self.backend = backend_cls(epi, params, [*self.variables_, self._tau], self.solver_args)
+        self.last_failures: list[str] = []
+
+    @classmethod
+    def from_robust(cls, rp: Any, variables: Sequence[cp.Variable], **kw: Any) -> RobustLayer:
+        """Build the layer of a :class:`tbro.RobustProblem` with its parameters in order."""
+        return cls(rp.problem, rp.parameters, variables, **kw)
+
+    @property
+    def parameter_names(self) -> list[str]:
+        return [p.name() for p in self.parameters_]
+
+    def _prepare(self, tensors: Sequence[torch.Tensor]) -> tuple[list[torch.Tensor], int | None]:
+        if len(tensors) != len(self.parameters_):
+            raise ValueError(f"RobustLayer expects {len(self.parameters_)} tensors "
+                             f"({', '.join(self.parameter_names)}), got {len(tensors)}")
+        batch: int | None = None
+        dtype = None
+        out = []
+        for p, t in zip(self.parameters_, tensors, strict=True):
+            if not isinstance(t, torch.Tensor):
+                t = torch.as_tensor(t, dtype=torch.float64)
+            dtype = dtype or (t.dtype if t.is_floating_point() else torch.float64)
+            if tuple(t.shape) == p.shape:
+                pass
+            elif t.ndim == len(p.shape) + 1 and tuple(t.shape[1:]) == p.shape:
+                if batch is not None and t.shape[0] != batch:
+                    raise ValueError(f"{p.name()} has batch size {t.shape[0]}, but an earlier "
+                                     f"parameter has batch size {batch}")
+                batch = t.shape[0]
+            else:
+                raise ValueError(f"{p.name()} must have shape {p.shape} or (B, *{p.shape}), got "
+                                 f"{tuple(t.shape)}")
+            if not bool(torch.isfinite(t).all()):
+                raise ValueError(f"{p.name()} contains NaN or inf values")
+            if p.is_nonneg() and bool((t < 0).any()):
+                raise ValueError(f"{p.name()} must be non-negative, got min {float(t.min()):.3g}")
+            out.append(t)
+        b = batch or 1
+        out = [t.to(dtype).unsqueeze(0).expand(b, *p.shape) if tuple(t.shape) == p.shape
+               else t.to(dtype) for p, t in zip(self.parameters_, out, strict=True)]
+        return out, batch
+
+    def forward(self, *tensors: torch.Tensor,
+                solver_args: dict[str, Any] | None = None) -> LayerResult:
+        """Solve for every batch member; failed members come back NaN with ``ok = False``."""
+        batched, batch = self._prepare(tensors)
+        args = solver_args or {}
+        self.last_failures = []
+        try:
+            sols = self.backend.solve(batched, args)
+            ok = torch.ones(sols[0].shape[0], dtype=torch.bool)
+        except SOLVER_ERRORS as exc:  # a failed member: retry member by member
+            sols, ok = self._solve_each(batched, args, exc)
+        finite = torch.stack([torch.isfinite(s.reshape(s.shape[0], -1)).all(1) for s in sols]).all(0)
+        if not bool(finite.all()):
+            ok = ok & finite
+            sols = tuple(torch.where(finite.view(-1, *([1] * (s.ndim - 1))), s,
+                                     torch.full_like(s, float("nan"))) for s in sols)
+        *solution, value = sols
+        if batch is None:
+            solution = [s[0] for s in solution]
+            value, ok = value[0], ok[0]
+        return LayerResult(tuple(solution), value, ok)
+
+    def _solve_each(self, batched: list[torch.Tensor], args: dict[str, Any],
+                    first_error: Exception) -> tuple[tuple[torch.Tensor, ...], torch.Tensor]:
+        b = batched[0].shape[0]
+        rows: list[tuple[torch.Tensor, ...] | None] = []
+        for i in range(b):
+            try:
+                rows.append(self.backend.solve([t[i : i + 1] for t in batched], args))
+            except SOLVER_ERRORS as exc:
+                rows.append(None)
+                self.last_failures.append(f"member {i}: {exc}")
+        good = [r for r in rows if r is not None]
+        if not good:
+            shapes = [(1, *v.shape) for v in [*self.variables_, self._tau]]
+            dtype = batched[0].dtype
+            nan = tuple(torch.full(s, float("nan"), dtype=dtype) for s in shapes)
+            rows = [nan] * b
+            self.last_failures.append(f"batch error: {first_error}")
+        else:
+            nan = tuple(torch.full_like(s, float("nan")) for s in good[0])
+            rows = [r if r is not None else nan for r in rows]
+        ok = torch.tensor([r is not nan for r in rows], dtype=torch.bool)
+        sols = tuple(torch.cat([r[j] for r in rows], 0) for j in range(len(rows[0])))
+        return sols, ok

@@ -1,0 +1,226 @@
+"""Set predictors: a backbone network plus a head that parametrises one family of sets.
+
+Each predictor gives a conformal score ``score(x, y)``, a prediction loss for ETO training, a
+point forecast, and ``set_params(x, q)`` — the tensors of its :class:`UncertaintySet`'s cvxpy
+parameters for the calibrated set ``{y : score(x, y) ≤ q}``.
+"""
+
+from __future__ import annotations
+
+import abc
+import warnings
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from tbro.calibration import box_score, ellipsoid_score
+from tbro.nn.picnn import PICNN
+from tbro.sets import BoxSet, EllipsoidSet, PICNNSet, UncertaintySet
+
+
+class SetPredictor(nn.Module, abc.ABC):
+    """Backbone ``x → features`` followed by a set head for ``n``-dimensional targets."""
+
+    kind: str = ""
+
+    def __init__(self, backbone: nn.Module, feat_dim: int, n: int) -> None:
+        super().__init__()
+        if feat_dim < 1 or n < 1:
+            raise ValueError(f"feat_dim and n must be positive, got {feat_dim}, {n}")
+        self.backbone, self.feat_dim, self.n = backbone, int(feat_dim), int(n)
+
+    def features(self, x: torch.Tensor) -> torch.Tensor:
+        if not bool(torch.isfinite(x).all()):
+            raise ValueError("x contains NaN or inf values")
+        f = self.backbone(x)
+        if f.shape[-1] != self.feat_dim:
+            raise ValueError(f"backbone output has {f.shape[-1]} features, expected "
+                             f"feat_dim={self.feat_dim}")
+        return f
+
+    @abc.abstractmethod
+    def score(self, x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
+        """Conformal score (B,)."""
+
+    @abc.abstractmethod
+    def pred_loss(self, x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
+        """Scalar prediction loss used by ETO (and as ``L_pred`` in E2E)."""
+
+    @abc.abstractmethod
+    def point(self, x: torch.Tensor) -> torch.Tensor:
+        """Point forecast (B, n) — used for prediction MSE."""
+
+    @abc.abstractmethod
+    def set_params(self, x: torch.Tensor, q: torch.Tensor | float) -> tuple[torch.Tensor, ...]:
+        """Tensors for ``make_set().parameters`` describing ``{y : score(x, y) ≤ q}``."""
+
+    @abc.abstractmethod
+    def make_set(self) -> UncertaintySet:
+        """A fresh uncertainty set of this predictor's family."""
+
+
+class BoxPredictor(SetPredictor):
+    """Centre + non-negative radius; score = normalised residual; set = box (c, q·r)."""
+
+    kind = "box"
+
+    def __init__(self, backbone: nn.Module, feat_dim: int, n: int, min_radius: float = 1e-3):
+        super().__init__(backbone, feat_dim, n)
+        self.center = nn.Linear(feat_dim, n)
+        self.radius = nn.Linear(feat_dim, n)
+        self.min_radius = float(min_radius)
+
+    def heads(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        f = self.features(x)
+        return self.center(f), F.softplus(self.radius(f)) + self.min_radius
+
+    def score(self, x, y):
+        c, r = self.heads(x)
+        return box_score(y, c, r)
+
+    def pred_loss(self, x, y):
+        c, r = self.heads(x)
+        return F.mse_loss(c, y) + F.mse_loss(r, (y - c).detach().abs())
+
+    def point(self, x):
+        return self.heads(x)[0]
+
+    def set_params(self, x, q):
+        c, r = self.heads(x)
+        return c, r * q
+
+    def make_set(self) -> BoxSet:
+        return BoxSet(self.n)
+
+
+class EllipsoidPredictor(SetPredictor):
+    """Gaussian mean + Cholesky factor; score = Mahalanobis distance; set = {μ + qLw}."""
+
+    kind = "ellipsoid"
+
+    def __init__(self, backbone: nn.Module, feat_dim: int, n: int, min_diag: float = 1e-3):
+        super().__init__(backbone, feat_dim, n)
+        self.mean = nn.Linear(feat_dim, n)
+        self.tril = nn.Linear(feat_dim, n * (n + 1) // 2)
+        self.min_diag = float(min_diag)
+        self.register_buffer("_rows", torch.tril_indices(n, n)[0], persistent=False)
+        self.register_buffer("_cols", torch.tril_indices(n, n)[1], persistent=False)
+
+    def heads(self, x):
+        f = self.features(x)
+        raw = self.tril(f)
+        L = raw.new_zeros(raw.shape[0], self.n, self.n)
+        L[:, self._rows, self._cols] = raw
+        diag = F.softplus(torch.diagonal(L, dim1=-2, dim2=-1)) + self.min_diag
+        L = torch.tril(L, -1) + torch.diag_embed(diag)
+        return self.mean(f), L
+
+    def score(self, x, y):
+        mu, L = self.heads(x)
+        return ellipsoid_score(y, mu, L)
+
+    def pred_loss(self, x, y):
+        """Gaussian negative log-likelihood (per dimension)."""
+        mu, L = self.heads(x)
+        m = ellipsoid_score(y, mu, L)
+        logdet = torch.log(torch.diagonal(L, dim1=-2, dim2=-1)).sum(-1)
+        return (0.5 * m**2 + logdet).mean() / self.n
+
+    def point(self, x):
+        return self.heads(x)[0]
+
+    def set_params(self, x, q):
+        mu, L = self.heads(x)
+        q = torch.as_tensor(q, dtype=L.dtype)
+        q = q.view(-1, 1, 1) if q.ndim == 1 else q
+        return mu, L * q
+
+    def make_set(self) -> EllipsoidSet:
+        return EllipsoidSet(self.n)
+
+
+class PICNNPredictor(SetPredictor):
+    """PICNN score on the residual ``y − μ(x)``; set = exact lift of ``{y : g ≤ q}``.
+
+    A mean head μ (trained by MSE) gives the point forecast. The PICNN is trained ETO by
+    regressing ``g(x, y')`` on ``‖y' − y‖₂/√n`` at perturbed points ``y'``, whose minimiser is the
+    expected distance ``E‖y' − Y‖`` given x — convex in y', small near the data. By default
+    ``y_in_output=False`` and ``eps > 0`` make every sublevel set compact; ``lower`` / ``upper``
+    bounds are added to the set. The non-emptiness guard ``q_eff = max(q, min g + δ)`` fires
+    only where the centre is outside the set; firings are counted in ``guard_fired``.
+    """
+
+    kind = "picnn"
+
+    def __init__(self, backbone: nn.Module, feat_dim: int, n: int, hidden: int = 16,
+                 n_layers: int = 2, eps: float = 0.05, y_in_output: bool = False,
+                 lower: np.ndarray | float | None = None, upper: np.ndarray | float | None = None,
+                 n_perturb: int = 4, delta: float = 1e-4) -> None:
+        super().__init__(backbone, feat_dim, n)
+        self.mean = nn.Linear(feat_dim, n)
+        self.picnn = PICNN(feat_dim, n, hidden=hidden, n_layers=n_layers,
+                           y_in_output=y_in_output, eps=eps)
+        self.lower, self.upper = lower, upper
+        self.n_perturb, self.delta = int(n_perturb), float(delta)
+        self.guard_fired = 0
+
+    def score(self, x, y):
+        f = self.features(x)
+        return self.picnn(f, y - self.mean(f))
+
+    def pred_loss(self, x, y):
+        f = self.features(x)
+        mu = self.mean(f)
+        mse = F.mse_loss(mu, y)
+        fd = f.detach()
+        resid = (y - mu).detach()
+        reps = [resid] + [resid + torch.randn_like(resid) * s
+                          for s in torch.linspace(0.25, 1.5, self.n_perturb).tolist()]
+        loss = mse
+        scale = float(np.sqrt(self.n))
+        for yp in reps:
+            target = (yp - resid).norm(dim=-1) / scale
+            loss = loss + F.mse_loss(self.picnn(fd, yp), target) / len(reps)
+        return loss
+
+    def point(self, x):
+        return self.mean(self.features(x))
+
+    def set_params(self, x, q):
+        f = self.features(x)
+        mu = self.mean(f)
+        B = f.shape[0]
+        q = torch.as_tensor(q, dtype=f.dtype)
+        q = q.expand(B) if q.ndim == 0 else q
+        # guard: the set is non-empty if the centre (y' = 0) is inside; else lift q to min g + δ
+        g0 = self.picnn(f, torch.zeros_like(mu))
+        need = (g0 > q).detach()
+        if bool(need.any()):
+            # unbounded min over y' (the bounds move with μ); a lower bound on the bounded min
+            mins = self.picnn.min_score(f[need].detach())
+            q_eff = q.clone()
+            q_eff[need] = torch.maximum(q[need], mins.to(f.dtype) + self.delta)
+            fired = int((q_eff > q).sum())
+            if fired:
+                self.guard_fired += fired
+                warnings.warn(f"PICNN non-emptiness guard fired for {fired} of {B} sets "
+                              "(q raised to min g + delta)", RuntimeWarning, stacklevel=2)
+            q = q_eff
+        lift = self.picnn.lift(f, q)
+        # shift y' = y − μ:  A_y (y − μ) + A_s s ≤ b  ⇔  A_y y + A_s s ≤ b + A_y μ
+        b = lift.b + torch.einsum("bmn,bn->bm", lift.A[:, :, : self.n], mu)
+        return lift.A, b
+
+    def n_rows(self) -> int:
+        k = self.n if self.picnn.eps > 0 else 0
+        return 2 * self.picnn.n_layers * self.picnn.hidden + 1 + 2 * k
+
+    def make_set(self) -> PICNNSet:
+        n_aux = self.picnn.n_layers * self.picnn.hidden + (self.n if self.picnn.eps > 0 else 0)
+        return PICNNSet(self.n, self.n_rows(), n_aux, lower=self.lower, upper=self.upper)
+
+
+PREDICTORS: dict[str, type[SetPredictor]] = {
+    "box": BoxPredictor, "ellipsoid": EllipsoidPredictor, "picnn": PICNNPredictor}

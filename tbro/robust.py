@@ -1,0 +1,219 @@
+"""Automatic robust counterparts: replace every affine occurrence of an uncertain parameter
+by the support function of its uncertainty set.
+
+Given ``min_x f(x, u)`` s.t. ``g_i(x, u) ≤ 0`` where the uncertain parameter ``u`` enters each
+additive term affinely — ``f = f₀(x) + z(x)ᵀu`` with ``z`` affine in ``x`` — the robust problem
+``min_x max_{u∈Ω} f`` s.t. ``g_i ≤ 0 ∀u∈Ω`` is exactly ``min_x f₀(x) + h_Ω(z(x))`` s.t.
+``g_{i,0}(x) + h_Ω(z_i(x)) ≤ 0``, with ``h_Ω`` the support function (see DESIGN 2.4).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import cvxpy as cp
+import numpy as np
+from cvxpy.atoms.affine.add_expr import AddExpression
+from cvxpy.atoms.affine.binary_operators import MulExpression, multiply
+from cvxpy.atoms.affine.unary_operators import NegExpression
+from cvxpy.constraints.nonpos import Inequality, NonNeg, NonPos
+from cvxpy.expressions.expression import Expression
+from cvxpy.expressions.leaf import Leaf
+
+from tbro.sets.base import UncertaintySet
+
+
+class NonAffineUncertaintyError(ValueError):
+    """The uncertain parameter occurs in a way the exact counterpart cannot handle."""
+
+
+def substitute(expr: Expression, mapping: dict[int, Expression]) -> Expression:
+    """Rebuild ``expr`` with the leaves whose ids are in ``mapping`` replaced."""
+    if isinstance(expr, Leaf):
+        return mapping.get(expr.id, expr)
+    if not any(_contains_ids(a, mapping) for a in expr.args):
+        return expr
+    return expr.copy([substitute(a, mapping) for a in expr.args])
+
+
+def _contains_ids(expr: Expression, mapping: dict[int, Expression]) -> bool:
+    return any(p.id in mapping for p in expr.parameters()) or any(
+        v.id in mapping for v in expr.variables())
+
+
+def _contains(expr: Expression, u: cp.Parameter) -> bool:
+    return any(p.id == u.id for p in expr.parameters())
+
+
+def _is_constant_scalar(e: Expression) -> bool:
+    return not e.variables() and not e.parameters() and e.size == 1
+
+
+def split_terms(expr: Expression) -> list[Expression]:
+    """Split a sum into its additive terms (through negation and constant scalar factors)."""
+    if isinstance(expr, AddExpression):
+        return [t for a in expr.args for t in split_terms(a)]
+    if isinstance(expr, NegExpression):
+        return [-t for t in split_terms(expr.args[0])]
+    if isinstance(expr, (MulExpression, multiply)) and len(expr.args) == 2:
+        a, b = expr.args
+        if _is_constant_scalar(a) and isinstance(b, (AddExpression, NegExpression)):
+            return [a * t for t in split_terms(b)]
+        if _is_constant_scalar(b) and isinstance(a, (AddExpression, NegExpression)):
+            return [t * b for t in split_terms(a)]
+    return [expr]
+
+
+def _check_affine_occurrence(term: Expression, u: cp.Parameter, where: str) -> None:
+    """A term containing u must be affine in the variables and affine in u."""
+    if not term.is_affine():
+        raise NonAffineUncertaintyError(
+            f"uncertain parameter '{u.name()}' appears in the non-affine expression "
+            f"'{term}' ({where}); only terms affine in both the decision variables and "
+            f"'{u.name()}' can be robustified exactly")
+    mapping: dict[int, Expression] = {u.id: cp.Variable(u.shape)}
+    for v in term.variables():
+        mapping[v.id] = cp.Parameter(v.shape)
+    probe = substitute(term, mapping)
+    if not probe.is_affine():
+        raise NonAffineUncertaintyError(
+            f"uncertain parameter '{u.name()}' enters the expression '{term}' ({where}) "
+            f"non-linearly; it must enter affinely")
+
+
+def linear_coefficient(term: Expression, u: cp.Parameter) -> tuple[Expression, Expression]:
+    """For a scalar term ``T(x, u) = T(x, 0) + z(x)ᵀu`` return ``(z(x), T(x, 0))``."""
+    n = u.size
+    if isinstance(term, MulExpression) and len(term.args) == 2:
+        a, b = term.args
+        if a is u and not _contains(b, u) and b.ndim == 1:
+            return b, cp.Constant(0.0)
+        if b is u and not _contains(a, u) and a.ndim == 1:
+            return a, cp.Constant(0.0)
+    zero = cp.Constant(np.zeros(u.shape))
+    base = substitute(term, {u.id: zero})
+    rows = []
+    for i in range(n):
+        e = np.zeros(n)
+        e[i] = 1.0
+        rows.append(substitute(term, {u.id: cp.Constant(e.reshape(u.shape))}) - base)
+    return cp.hstack(rows), base
+
+
+@dataclass
+class RobustProblem:
+    """The robust counterpart of ``nominal`` over ``uset`` (a plain, DPP cvxpy problem)."""
+
+    nominal: cp.Problem
+    uncertain: cp.Parameter
+    uset: UncertaintySet
+    problem: cp.Problem
+    n_occurrences: int
+    notes: list[str] = field(default_factory=list)
+
+    @property
+    def parameters(self) -> list[cp.Parameter]:
+        """The set's parameters first, then the nominal problem's other parameters."""
+        set_ids = {p.id for p in self.uset.parameters}
+        others = [p for p in self.nominal.parameters()
+                  if p.id != self.uncertain.id and p.id not in set_ids]
+        return list(self.uset.parameters) + others
+
+    def show(self) -> str:
+        """A readable listing of the reformulated problem (for debugging and hand checks)."""
+        lines = [f"robust counterpart of '{self.uncertain.name()}' over {self.uset!r} "
+                 f"({self.n_occurrences} occurrence(s) replaced by the support function)",
+                 str(self.problem)]
+        lines += [f"note: {n}" for n in self.notes]
+        return "\n".join(lines)
+
+    def __str__(self) -> str:
+        return self.show()
+
+
+def robust_counterpart(problem: cp.Problem, uncertain: cp.Parameter,
+                       uset: UncertaintySet) -> RobustProblem:
+    """Build the exact robust counterpart of ``problem`` for ``uncertain ∈ uset``.
+
+    ``uncertain`` may appear affinely in the objective (the worst case is taken: max for a
+    Minimize problem, min for Maximize) and in inequality constraints (required for every u in
+    the set). Equality constraints or non-affine occurrences are refused with an error naming
+    the expression.
+    """
+    if not isinstance(problem, cp.Problem):
+        raise TypeError(f"problem must be a cvxpy Problem, got {type(problem).__name__}")
+    if not isinstance(uncertain, cp.Parameter):
+        raise TypeError(f"uncertain must be a cvxpy Parameter, got {type(uncertain).__name__}")
+    if not isinstance(uset, UncertaintySet):
+        raise TypeError(f"uset must be an UncertaintySet, got {type(uset).__name__}")
+    if uncertain.ndim != 1 or uncertain.size != uset.n:
+        raise ValueError(f"uncertain must be a vector parameter of size uset.n={uset.n}, "
+                         f"got shape {uncertain.shape}")
+    if uncertain.id not in {p.id for p in problem.parameters()}:
+        raise ValueError(f"uncertain parameter '{uncertain.name()}' does not appear in problem")
+
+    count = 0
+    minimize = isinstance(problem.objective, cp.Minimize)
+    sign = 1.0 if minimize else -1.0
+    obj_terms, extra = [], []
+    for term in split_terms(problem.objective.expr):
+        if not _contains(term, uncertain):
+            obj_terms.append(term)
+            continue
+        _check_affine_occurrence(term, uncertain, "objective")
+        if term.size != 1:
+            raise NonAffineUncertaintyError(f"objective term '{term}' is not scalar")
+        z, base = linear_coefficient(term, uncertain)
+        h, cons = uset.support(sign * z)
+        obj_terms += [base, sign * h]
+        extra += cons
+        count += 1
+    objective_expr = cp.sum(cp.hstack([cp.reshape(t, (1,), order="F") for t in obj_terms]))
+    objective = cp.Minimize(objective_expr) if minimize else cp.Maximize(objective_expr)
+
+    constraints: list[cp.Constraint] = []
+    for c in problem.constraints:
+        if not _contains_expr_tree(c, uncertain):
+            constraints.append(c)
+            continue
+        if isinstance(c, Inequality):
+            g = c.args[0] - c.args[1]
+        elif isinstance(c, NonPos):
+            g = c.args[0]
+        elif isinstance(c, NonNeg):
+            g = -c.args[0]
+        else:
+            raise NonAffineUncertaintyError(
+                f"uncertain parameter '{uncertain.name()}' appears in the constraint '{c}' of "
+                f"type {type(c).__name__}; only inequality constraints can hold for every "
+                f"u in the set (a robust equality is generally infeasible)")
+        terms = split_terms(g)
+        flat_terms = [cp.reshape(t, (t.size,), order="F") if t.size > 1 else t for t in terms]
+        m = max(t.size for t in terms)
+        for i in range(m):
+            row = []
+            for ft in flat_terms:
+                ti = ft[i] if ft.size > 1 else ft
+                if not _contains(ti, uncertain):
+                    row.append(ti)
+                    continue
+                _check_affine_occurrence(ti, uncertain, f"constraint '{c}'")
+                z, base = linear_coefficient(ti, uncertain)
+                h, cons = uset.support(z)
+                row += [base, h]
+                extra += cons
+                count += 1
+            constraints.append(cp.sum(cp.hstack([cp.reshape(r, (1,), order="F")
+                                                 for r in row])) <= 0)
+    robust = cp.Problem(objective, constraints + extra)
+    notes = []
+    if not robust.is_dcp():
+        raise NonAffineUncertaintyError("the robust counterpart is not DCP; check that the "
+                                        "nominal problem is convex")
+    if not robust.is_dpp():
+        notes.append("the counterpart is not DPP: it can be solved but not used as a layer")
+    return RobustProblem(problem, uncertain, uset, robust, count, notes)
+
+
+def _contains_expr_tree(c: cp.Constraint, u: cp.Parameter) -> bool:
+    return any(p.id == u.id for p in c.parameters())

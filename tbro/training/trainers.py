@@ -1,0 +1,240 @@
+"""ETO and end-to-end (NeuRO) training loops for any :class:`tbro.SupervisedDomain`.
+
+* ETO: fit the predictor on its prediction loss; calibrate on the calibration split; solve.
+* E2E: loss = w_pred · L_pred + w_task · L_task, where L_task is the realised cost of the robust
+  decision under the true data, back-propagated through the layer; the conformal threshold is
+  computed inside the loop from one half of each batch (the task loss uses the other half), and
+  early stopping uses the validation split with q from the calibration split.
+
+Checkpoints are written atomically every epoch; a run resumed from its checkpoint reproduces
+the uninterrupted run exactly (batch order and batch splits come from per-epoch generators).
+"""
+
+from __future__ import annotations
+
+import abc
+import copy
+import math
+import time
+import warnings
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import torch
+from tqdm.auto import tqdm
+
+from tbro._validation import check_alpha
+from tbro.aggregators import make_aggregator
+from tbro.calibration import ConformalCalibrator, conformal_quantile
+from tbro.io import atomic_torch_save
+from tbro.predictors import SetPredictor
+
+if TYPE_CHECKING:
+    from tbro.domain import DataSplits, SupervisedDomain
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Hyper-parameters shared by both trainers (E2E uses ``w_pred``/``w_task``/``aggregator``)."""
+
+    epochs: int = 20
+    batch_size: int = 64
+    lr: float = 1e-3
+    weight_decay: float = 0.0
+    alpha: float = 0.1
+    w_pred: float = 0.8
+    w_task: float = 0.2
+    aggregator: str = "weighted"
+    patience: int = 5
+    seed: int = 0
+    grad_clip: float = 10.0
+
+    def __post_init__(self) -> None:
+        check_alpha(self.alpha)
+        for name in ("epochs", "batch_size", "patience"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+        if self.lr <= 0:
+            raise ValueError(f"lr must be positive, got {self.lr}")
+        if self.aggregator not in ("weighted", "gvm"):
+            raise ValueError(f"aggregator must be 'weighted' or 'gvm', got {self.aggregator!r}")
+
+
+def _batches(n: int, batch_size: int, seed: int, epoch: int) -> list[torch.Tensor]:
+    g = torch.Generator().manual_seed(1_000_003 * seed + epoch)
+    perm = torch.randperm(n, generator=g)
+    return [perm[i: i + batch_size] for i in range(0, n, batch_size)]
+
+
+class _Trainer(abc.ABC):
+    """Shared epoch loop: optimiser, early stopping, atomic checkpoints, resume, history."""
+
+    def __init__(self, config: TrainConfig, checkpoint: str | Path | None = None,
+                 progress: bool = True, desc: str = "train") -> None:
+        self.config = config
+        self.checkpoint = None if checkpoint is None else Path(checkpoint)
+        self.progress, self.desc = progress, desc
+        self.history: list[dict[str, Any]] = []
+
+    @abc.abstractmethod
+    def _epoch(self, model: SetPredictor, splits: DataSplits, epoch: int,
+               opt: torch.optim.Optimizer) -> dict[str, float]:
+        """Run one epoch and return its statistics."""
+
+    @abc.abstractmethod
+    def _val_metric(self, model: SetPredictor, splits: DataSplits) -> float:
+        """Validation metric used for early stopping (lower is better)."""
+
+    def fit(self, model: SetPredictor, splits: DataSplits,
+            stop_after: int | None = None) -> list[dict[str, Any]]:
+        """Train ``model`` in place (best validation state restored at the end)."""
+        cfg = self.config
+        torch.manual_seed(cfg.seed)
+        opt = torch.optim.Adam(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+        start, best, best_state, bad = 0, math.inf, copy.deepcopy(model.state_dict()), 0
+        if self.checkpoint is not None and self.checkpoint.exists():
+            ck = torch.load(self.checkpoint, weights_only=False)
+            model.load_state_dict(ck["model"])
+            opt.load_state_dict(ck["optim"])
+            start, best, best_state, bad = ck["epoch"] + 1, ck["best"], ck["best_state"], ck["bad"]
+            self.history = ck["history"]
+            torch.set_rng_state(ck["rng"])
+        done = start >= cfg.epochs or bad >= cfg.patience
+        bar = tqdm(range(start, cfg.epochs), desc=self.desc, disable=not self.progress or done,
+                   leave=False)
+        ran = 0
+        for epoch in bar:
+            if bad >= cfg.patience:
+                break
+            t0 = time.perf_counter()
+            model.train()
+            stats = self._epoch(model, splits, epoch, opt)
+            model.eval()
+            val = self._val_metric(model, splits)
+            if val < best - 1e-9:
+                best, best_state, bad = val, copy.deepcopy(model.state_dict()), 0
+            else:
+                bad += 1
+            rec = {"epoch": epoch, **stats, "val": val, "best_val": best,
+                   "seconds": time.perf_counter() - t0}
+            self.history.append(rec)
+            bar.set_postfix(loss=f"{stats.get('loss', float('nan')):.4g}", val=f"{val:.4g}")
+            if self.checkpoint is not None:
+                atomic_torch_save({"model": model.state_dict(), "optim": opt.state_dict(),
+                                   "epoch": epoch, "best": best, "best_state": best_state,
+                                   "bad": bad, "history": self.history,
+                                   "rng": torch.get_rng_state(), "config": asdict(cfg)},
+                                  self.checkpoint)
+            ran += 1
+            if stop_after is not None and ran >= stop_after:
+                return self.history
+        model.load_state_dict(best_state)
+        model.eval()
+        return self.history
+
+
+class ETOTrainer(_Trainer):
+    """Estimate-then-optimise: minimise the predictor's prediction loss only."""
+
+    def _epoch(self, model, splits, epoch, opt):
+        X, Y = splits.train
+        total, count = 0.0, 0
+        for idx in _batches(len(X), self.config.batch_size, self.config.seed, epoch):
+            opt.zero_grad()
+            loss = model.pred_loss(X[idx], Y[idx])
+            loss.backward()
+            torch.nn.utils.clip_grad_norm_(model.parameters(), self.config.grad_clip)
+            opt.step()
+            total += float(loss) * len(idx)
+            count += len(idx)
+        return {"loss": total / max(count, 1)}
+
+    @torch.no_grad()
+    def _val_metric(self, model, splits):
+        X, Y = splits.val
+        return float(model.pred_loss(X, Y))
+
+
+class E2ETrainer(_Trainer):
+    """End-to-end (NeuRO) training through the domain's robust layer."""
+
+    def __init__(self, domain: SupervisedDomain, set_kind: str, config: TrainConfig,
+                 checkpoint: str | Path | None = None, progress: bool = True,
+                 desc: str = "e2e") -> None:
+        super().__init__(config, checkpoint, progress, desc)
+        self.domain, self.set_kind = domain, set_kind
+        self.aggregator = make_aggregator(config.aggregator, [config.w_pred, config.w_task])
+
+    def _epoch(self, model, splits, epoch, opt):
+        cfg = self.config
+        X, Y = splits.train
+        g = torch.Generator().manual_seed(7_919 * cfg.seed + epoch)
+        sums = {"loss": 0.0, "pred": 0.0, "task": 0.0, "failed": 0.0, "skipped": 0.0}
+        nb = 0
+        for idx in _batches(len(X), cfg.batch_size, cfg.seed, epoch):
+            half = len(idx) // 2
+            perm = idx[torch.randperm(len(idx), generator=g)]
+            cal, tsk = perm[:half], perm[half:]
+            if half < 1 or math.ceil((half + 1) * (1 - cfg.alpha)) > half:
+                sums["skipped"] += 1
+                continue
+            opt.zero_grad()
+            q = conformal_quantile(model.score(X[cal], Y[cal]), cfg.alpha)
+            params = model.set_params(X[tsk], q)
+            res = self.domain.decide(self.set_kind, params, X[tsk])
+            losses = self.domain.task_loss(Y[tsk], res, X[tsk])
+            ok = res.ok if res.ok.ndim else res.ok.unsqueeze(0)
+            if not bool(ok.any()):
+                sums["failed"] += float(len(tsk))
+                continue
+            task = losses[ok].mean()
+            pred = model.pred_loss(X[idx], Y[idx])
+            params_list = [p for p in model.parameters() if p.requires_grad]
+            self.aggregator.backward([pred, task], params_list)
+            torch.nn.utils.clip_grad_norm_(params_list, cfg.grad_clip)
+            opt.step()
+            sums["loss"] += float(cfg.w_pred * pred + cfg.w_task * task)
+            sums["pred"] += float(pred)
+            sums["task"] += float(task)
+            sums["failed"] += float((~ok).sum())
+            nb += 1
+        out = {k: (v / max(nb, 1) if k in ("loss", "pred", "task") else v) for k, v in sums.items()}
+        return out
+
+    @torch.no_grad()
+    def _val_metric(self, model, splits):
+        m = evaluate(model, self.domain, self.set_kind, splits, self.config.alpha, split="val",
+                     batch_size=max(self.config.batch_size, 128))
+        return m["task_loss"] if math.isfinite(m["task_loss"]) else math.inf
+
+
+@torch.no_grad()
+def evaluate(model: SetPredictor, domain: SupervisedDomain, set_kind: str, splits: DataSplits,
+             alpha: float, split: str = "test", batch_size: int = 256) -> dict[str, float]:
+    """Calibrate on ``splits.cal`` and report MSE, task loss and coverage on ``split``.
+
+    Task loss is averaged over members whose robust problem solved; ``failed`` counts the rest.
+    """
+    model.eval()
+    Xc, Yc = splits.cal
+    cal = ConformalCalibrator(alpha)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        q = cal.calibrate(model.score(Xc, Yc))
+    X, Y = getattr(splits, split)
+    cover = cal.coverage(model.score(X, Y))
+    mse = float(((model.point(X) - Y) ** 2).mean())
+    losses, failed = [], 0
+    if math.isfinite(q):
+        for i in range(0, len(X), batch_size):
+            xb, yb = X[i: i + batch_size], Y[i: i + batch_size]
+            res = domain.decide(set_kind, model.set_params(xb, q), xb)
+            tl = domain.task_loss(yb, res, xb)
+            ok = res.ok if res.ok.ndim else res.ok.unsqueeze(0)
+            losses.append(tl[ok])
+            failed += int((~ok).sum())
+    task = float(torch.cat(losses).mean()) if losses and sum(len(t) for t in losses) else math.nan
+    lo, hi = cal.bounds
+    return {"mse": mse, "task_loss": task, "coverage": cover, "q": q, "failed": failed,
+            "coverage_lo": lo, "coverage_hi": hi, "n": len(X)}
