@@ -49,23 +49,29 @@ def bfs_distance_field(walls: np.ndarray, source: tuple[int, int]) -> np.ndarray
     return dist
 
 
-def segment_cells(dx: float, dy: float, samples_per_cell: int = 16) -> set[tuple[int, int]]:
-    """Cells (offsets from the start cell) that the open segment from the start cell's centre to
-    the centre of cell (dx, dy) passes through, excluding both end cells.
+def segment_cells(dx: int, dy: int) -> set[tuple[int, int]]:
+    """Cells (offsets from the start cell) whose closed square the segment from the start
+    cell's centre to the centre of cell (dx, dy) touches, excluding both end cells.
 
-    Conservative supercover: points are sampled densely along the segment and nudged by a tiny
-    epsilon in each diagonal direction, so a segment through a cell corner counts both cells.
+    Closed squares make this a conservative supercover: a segment through a cell corner counts
+    both cells beside the corner, so sight never squeezes between two diagonal walls.
     """
-    length = math.hypot(dx, dy)
-    n = max(2, int(math.ceil(length * samples_per_cell)))
-    eps = 1e-6
+    ax, ay = 0.5, 0.5
+    vx, vy = float(dx), float(dy)
+    eps = 1e-9
     cells: set[tuple[int, int]] = set()
-    for i in range(1, n):
-        t = i / n
-        px, py = 0.5 + t * dx, 0.5 + t * dy
-        for ex in (-eps, eps):
-            for ey in (-eps, eps):
-                cells.add((math.floor(px + ex), math.floor(py + ey)))
+    for cx in range(min(0, dx), max(0, dx) + 1):
+        for cy in range(min(0, dy), max(0, dy) + 1):
+            lo, hi = 0.0, 1.0  # slab test of the segment against [cx, cx+1] x [cy, cy+1]
+            for a, v, c in ((ax, vx, cx), (ay, vy, cy)):
+                if v == 0:
+                    if not (c - eps <= a <= c + 1 + eps):
+                        lo, hi = 1.0, 0.0
+                    continue
+                t0, t1 = (c - eps - a) / v, (c + 1 + eps - a) / v
+                lo, hi = max(lo, min(t0, t1)), min(hi, max(t0, t1))
+            if lo <= hi:
+                cells.add((cx, cy))
     cells.discard((0, 0))
     cells.discard((int(dx), int(dy)))
     return cells
