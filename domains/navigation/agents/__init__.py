@@ -2,6 +2,7 @@
 
 from domains.navigation.agents.policy import AGENTS, NavPolicy, PolicyConfig, agent_spec
 from domains.navigation.agents.ppo import (
+    PolicyActor,
     PPOConfig,
     PPOTrainer,
     evaluate_policy,
@@ -14,6 +15,7 @@ from domains.navigation.agents.storage import RolloutStorage, compute_gae
 __all__ = [
     "AGENTS",
     "NavPolicy",
+    "PolicyActor",
     "PolicyConfig",
     "PPOConfig",
     "PPOTrainer",

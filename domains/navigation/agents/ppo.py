@@ -465,6 +465,24 @@ def evaluate_policy(
     return [ep for per_env in results for ep in per_env]
 
 
+class PolicyActor:
+    """Stateful ``obs -> action`` callable for one env (e.g. for rendering helpers): keeps the
+    GRU state between calls; a new actor starts a new episode with a zero state."""
+
+    def __init__(self, policy: NavPolicy, seed: int = 0, deterministic: bool = False) -> None:
+        self.policy, self.deterministic = policy, deterministic
+        self.generator = torch.Generator().manual_seed(int(seed))
+        self.h = policy.initial_state(1)
+        self.masks = torch.zeros(1)
+
+    @torch.no_grad()
+    def __call__(self, obs: dict[str, Any]) -> int:
+        o = obs_to_tensors({k: np.asarray(obs[k])[None] for k in self.policy.obs_keys})
+        logits, _, self.h = self.policy.step(o, self.h, self.masks)
+        self.masks = torch.ones(1)
+        return int(sample_actions(logits, self.generator, self.deterministic)[0])
+
+
 @torch.no_grad()
 def rollout_frames(
     policy: NavPolicy,
@@ -474,19 +492,13 @@ def rollout_frames(
     max_frames: int = 500,
 ) -> tuple[list[np.ndarray], dict[str, float]]:
     """One episode on a single ``render_mode="rgb_array"`` env: its frames and metrics."""
-    gen = torch.Generator().manual_seed(int(seed))
+    actor = PolicyActor(policy, seed, deterministic)
     obs, _ = env.reset(seed=int(seed))
     frames = [np.asarray(env.render())]
-    h = policy.initial_state(1)
-    masks = torch.zeros(1)
     metrics: dict[str, float] = {}
     for _ in range(max_frames):
-        o = obs_to_tensors({k: np.asarray(obs[k])[None] for k in policy.obs_keys})
-        logits, _, h = policy.step(o, h, masks)
-        a = int(sample_actions(logits, gen, deterministic)[0])
-        obs, _, term, trunc, info = env.step(a)
+        obs, _, term, trunc, info = env.step(actor(obs))
         frames.append(np.asarray(env.render()))
-        masks = torch.ones(1)
         if term or trunc:
             metrics = {k: float(v) for k, v in dict(info.get("episode_metrics", {})).items()}
             break
