@@ -10,7 +10,8 @@ three phases of a unit. Everything else is an affine expression of them:
 
 The price enters in standardised units, y = mu + sigma * u, so the uncertainty set lives where the
 predictor works and the problem stays well scaled. Nominal objective
-``dt * sum_t (mu + sigma u_t) p0_t + reg * (||p_ch||^2 + ||p_dis||^2)``; ``u`` enters affinely, so
+``dt * sum_t (mu + sigma u_t) p0_t + reg * (||p_ch||^2 + ||p_dis||^2)`` (divided by ``obj_scale``
+for conditioning, as are the variables by ``p_max``); ``u`` enters affinely, so
 ``tbro.robust_counterpart`` turns it into the worst case over a box (c^T z + rho^T |z|) or a
 PICNN set.
 Voltage rows that cannot bind for any battery power within limits are dropped (exact: they are
@@ -30,15 +31,24 @@ from .feeder import Feeder, LinDistFlow
 
 @dataclass
 class DispatchProblem:
-    """The nominal cvxpy problem and handles to its pieces."""
+    """The nominal cvxpy problem and handles to its pieces.
+
+    The decision variables are *scaled*: ``x_ch = p_ch / p_max`` in [0, 1] (per battery), and the
+    objective is divided by ``obj_scale`` ($), so the cone program is well conditioned. Without
+    this, diffcp's iterative (LSQR) derivative was visibly wrong against finite differences.
+    ``p_ch``/``p_dis``/``p0`` are the physical expressions (p.u. per phase, MW).
+    """
 
     problem: cp.Problem
     price: cp.Parameter  # standardised uncertain prices u (T,)
-    p_ch: cp.Variable
-    p_dis: cp.Variable
+    x_ch: cp.Variable
+    x_dis: cp.Variable
+    p_ch: cp.Expression
+    p_dis: cp.Expression
     p0: cp.Expression
     loads: cp.Parameter | None  # (T, 3(n-1)) per-phase active loads when loads are parameters
     n_voltage_rows: int
+    obj_scale: float
 
 
 class DispatchModel:
@@ -62,7 +72,7 @@ class DispatchModel:
         if not (np.isfinite(reg) and reg >= 0):
             raise ValueError(f"reg must be finite and >= 0, got {reg}")
         if not feeder.batteries:
-            raise ValueError("feeder: the dispatch problem needs at least one battery")
+            raise ValueError("feeder.batteries: the dispatch problem needs at least one battery")
         self.feeder = feeder
         self.T = int(horizon)
         self.start_hour = int(start_hour)
@@ -81,15 +91,18 @@ class DispatchModel:
         self.p_load = p_load[:, 1:, :].reshape(self.T, 3 * n)  # (T, 3n), nodes 1..n-1
         self.q_load = q_load[:, 1:, :].reshape(self.T, 3 * n)
         self.load_total = feeder.s_base_mva * self.p_load.sum(axis=1)  # (T,) MW
-        self.w_nom = (
-            self.lin.w0 - self.p_load @ self.lin.R.T - self.q_load @ self.lin.X.T
-        )  # (T, 3n)
+        self.w_nom = self.lin.w0 - self.p_load @ self.lin.R.T - self.q_load @ self.lin.X.T  # (T, 3n)
         self.p_max = np.array([b.p_max for b in feeder.batteries])
         self.e0 = np.array([b.e0 for b in feeder.batteries])
         self.e_min = np.array([b.e_min for b in feeder.batteries])
         self.e_max = np.array([b.e_max for b in feeder.batteries])
         self.eta_c = np.array([b.eta_c for b in feeder.batteries])
         self.eta_d = np.array([b.eta_d for b in feeder.batteries])
+        self.power_scale = np.where(self.p_max > 0, self.p_max, 1.0)
+        #: $ per objective unit: one standardised price unit times the fleet's full power for dt
+        self.obj_scale = float(
+            feeder.dt_h * self.price_scale * 3 * feeder.s_base_mva * max(self.p_max.sum(), 1e-3)
+        )
         self.w_lo = feeder.v_min**2
         self.w_hi = feeder.v_max**2
 
@@ -111,10 +124,14 @@ class DispatchModel:
         T, nb = self.T, self.n_batteries
         sb, dt = self.feeder.s_base_mva, self.feeder.dt_h
         u = cp.Parameter(T, name="price")
-        p_ch = cp.Variable((nb, T), name="p_ch")
-        p_dis = cp.Variable((nb, T), name="p_dis")
+        x_ch = cp.Variable((nb, T), name="x_ch")
+        x_dis = cp.Variable((nb, T), name="x_dis")
+        scale = self.power_scale[:, None]
+        p_ch = cp.multiply(scale, x_ch)
+        p_dis = cp.multiply(scale, x_dis)
         net = p_dis - p_ch  # (nb, T) per-phase battery injection
-        cons = [p_ch >= 0, p_dis >= 0, p_ch <= self.p_max[:, None], p_dis <= self.p_max[:, None]]
+        bound = (self.p_max / self.power_scale)[:, None]
+        cons = [x_ch >= 0, x_dis >= 0, x_ch <= bound, x_dis <= bound]
         # state of charge after each hour
         lower = np.tril(np.ones((T, T)))
         flow = cp.multiply(3 * dt * self.eta_c[:, None], p_ch) - cp.multiply(
@@ -148,14 +165,14 @@ class DispatchModel:
                 cons += [w_sel >= self.w_lo, w_sel <= self.w_hi]
                 n_rows = 2 * sel.size
             p0 = self.load_total - 3 * sb * cp.sum(net, axis=0)
-        scaled = dt * self.price_scale * p0
+        k = 1.0 / self.obj_scale
         objective = (
-            dt * self.price_mean * cp.sum(p0)
-            + u @ scaled
-            + self.reg * (cp.sum_squares(p_ch) + cp.sum_squares(p_dis))
+            (k * dt * self.price_mean) * cp.sum(p0)
+            + u @ ((k * dt * self.price_scale) * p0)
+            + (k * self.reg) * (cp.sum_squares(p_ch) + cp.sum_squares(p_dis))
         )
         prob = cp.Problem(cp.Minimize(objective), cons)
-        return DispatchProblem(prob, u, p_ch, p_dis, p0, loads, n_rows)
+        return DispatchProblem(prob, u, x_ch, x_dis, p_ch, p_dis, p0, loads, n_rows, self.obj_scale)
 
     def build_box_counterpart(
         self,
@@ -168,14 +185,20 @@ class DispatchModel:
         T, dt = self.T, self.feeder.dt_h
         c = cp.Parameter(T, name="center")
         rho = cp.Parameter(T, nonneg=True, name="radius")
-        z = dt * self.price_scale * dp.p0
+        k = 1.0 / self.obj_scale
+        z = (k * dt * self.price_scale) * dp.p0
         obj = (
-            dt * self.price_mean * cp.sum(dp.p0)
+            (k * dt * self.price_mean) * cp.sum(dp.p0)
             + c @ z
             + rho @ cp.abs(z)
-            + self.reg * (cp.sum_squares(dp.p_ch) + cp.sum_squares(dp.p_dis))
+            + (k * self.reg) * (cp.sum_squares(dp.p_ch) + cp.sum_squares(dp.p_dis))
         )
         return cp.Problem(cp.Minimize(obj), dp.problem.constraints), c, rho, dp
+
+    def powers(self, x_ch: torch.Tensor, x_dis: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Physical powers (p.u. per phase) from the layer's scaled variables (..., nb, T)."""
+        s = torch.as_tensor(self.power_scale, dtype=x_ch.dtype, device=x_ch.device)[:, None]
+        return s * x_ch, s * x_dis
 
     # ------------------------------------------------------------------------------ evaluation
     def substation_import(self, p_ch: torch.Tensor, p_dis: torch.Tensor) -> torch.Tensor:
@@ -183,17 +206,13 @@ class DispatchModel:
         load = torch.as_tensor(self.load_total, dtype=p_ch.dtype, device=p_ch.device)
         return load - 3 * self.feeder.s_base_mva * (p_dis - p_ch).sum(dim=-2)
 
-    def realised_cost(
-        self, prices: torch.Tensor, p_ch: torch.Tensor, p_dis: torch.Tensor
-    ) -> torch.Tensor:
+    def realised_cost(self, prices: torch.Tensor, p_ch: torch.Tensor, p_dis: torch.Tensor) -> torch.Tensor:
         """Cost of a dispatch under true prices ($/MWh, (B, T)): energy cost + the regulariser."""
         p0 = self.substation_import(p_ch, p_dis)
         energy = self.feeder.dt_h * (prices * p0).sum(-1)
         return energy + self.reg * (p_ch.pow(2).sum((-1, -2)) + p_dis.pow(2).sum((-1, -2)))
 
-    def energy_cost(
-        self, prices: torch.Tensor, p_ch: torch.Tensor, p_dis: torch.Tensor
-    ) -> torch.Tensor:
+    def energy_cost(self, prices: torch.Tensor, p_ch: torch.Tensor, p_dis: torch.Tensor) -> torch.Tensor:
         """Energy cost only, dt * sum_t y_t p0_t (B,)."""
         return self.feeder.dt_h * (prices * self.substation_import(p_ch, p_dis)).sum(-1)
 
@@ -234,11 +253,5 @@ class DispatchModel:
     def soc(self, p_ch: np.ndarray, p_dis: np.ndarray) -> np.ndarray:
         """Battery energies (nb, T+1) including the initial one."""
         dt = self.feeder.dt_h
-        flow = (
-            3
-            * dt
-            * (self.eta_c[:, None] * np.asarray(p_ch) - np.asarray(p_dis) / self.eta_d[:, None])
-        )
-        return np.concatenate(
-            [self.e0[:, None], self.e0[:, None] + np.cumsum(flow, axis=1)], axis=1
-        )
+        flow = 3 * dt * (self.eta_c[:, None] * np.asarray(p_ch) - np.asarray(p_dis) / self.eta_d[:, None])
+        return np.concatenate([self.e0[:, None], self.e0[:, None] + np.cumsum(flow, axis=1)], axis=1)
