@@ -49,41 +49,53 @@ def bfs_distance_field(walls: np.ndarray, source: tuple[int, int]) -> np.ndarray
     return dist
 
 
-def segment_cells(dx: int, dy: int) -> set[tuple[int, int]]:
-    """Cells (offsets from the start cell) whose closed square the segment from the start
-    cell's centre to the centre of cell (dx, dy) touches, excluding both end cells.
+def segment_cells(dx: int, dy: int) -> tuple[set[tuple[int, int]], set[tuple[tuple[int, int], ...]]]:
+    """Line of sight from the centre of cell (0, 0) to the centre of cell (dx, dy).
 
-    Closed squares make this a conservative supercover: a segment through a cell corner counts
-    both cells beside the corner, so sight never squeezes between two diagonal walls.
+    Returns ``(crossed, corners)``: the cells whose open interior the segment crosses (excluding
+    both end cells), and, for every grid corner the segment passes exactly through, the pair of
+    cells beside that corner. Sight is blocked by a wall in ``crossed`` or by *both* cells of a
+    corner pair (no squeezing between diagonal walls); grazing one wall's corner is allowed.
     """
     ax, ay = 0.5, 0.5
     vx, vy = float(dx), float(dy)
     eps = 1e-9
-    cells: set[tuple[int, int]] = set()
+    crossed: set[tuple[int, int]] = set()
     for cx in range(min(0, dx), max(0, dx) + 1):
         for cy in range(min(0, dy), max(0, dy) + 1):
-            lo, hi = 0.0, 1.0  # slab test of the segment against [cx, cx+1] x [cy, cy+1]
+            lo, hi = 0.0, 1.0  # slab test against the open square (cx, cx+1) x (cy, cy+1)
             for a, v, c in ((ax, vx, cx), (ay, vy, cy)):
                 if v == 0:
-                    if not (c - eps <= a <= c + 1 + eps):
+                    if not (c + eps < a < c + 1 - eps):
                         lo, hi = 1.0, 0.0
                     continue
-                t0, t1 = (c - eps - a) / v, (c + 1 + eps - a) / v
+                t0, t1 = (c + eps - a) / v, (c + 1 - eps - a) / v
                 lo, hi = max(lo, min(t0, t1)), min(hi, max(t0, t1))
-            if lo <= hi:
-                cells.add((cx, cy))
-    cells.discard((0, 0))
-    cells.discard((int(dx), int(dy)))
-    return cells
+            if lo < hi:
+                crossed.add((cx, cy))
+    crossed.discard((0, 0))
+    crossed.discard((int(dx), int(dy)))
+    corners: set[tuple[tuple[int, int], ...]] = set()
+    if dx != 0 and dy != 0:
+        sx, sy = (1 if dx > 0 else -1), (1 if dy > 0 else -1)
+        for gx in range(min(0, dx) + 1, max(0, dx) + 1):
+            t = (gx - ax) / vx
+            gy = ay + t * vy
+            if 0 < t < 1 and abs(gy - round(gy)) < 1e-9:
+                before = (gx - 1 if sx > 0 else gx, int(round(gy)) - 1 if sy > 0 else int(round(gy)))
+                corners.add(((before[0] + sx, before[1]), (before[0], before[1] + sy)))
+    return crossed, corners
 
 
 @dataclass(frozen=True)
 class ViewCone:
-    """Relative cells inside the view cone of each heading plus, per cell, the cells between it
-    and the agent (padded with offset (0, 0), the agent's own cell, which is never a wall)."""
+    """Relative cells inside the view cone of each heading plus, per cell, the line-of-sight
+    tables of ``segment_cells``. Padding entries use offset (0, 0), the agent's own cell, which
+    is never a wall."""
 
     targets: tuple[np.ndarray, ...]  # per heading: (N, 2) int offsets (dx, dy)
-    between: tuple[np.ndarray, ...]  # per heading: (N, L, 2) int offsets
+    between: tuple[np.ndarray, ...]  # per heading: (N, L, 2) crossed cells
+    corners: tuple[np.ndarray, ...]  # per heading: (N, P, 2, 2) cell pairs beside corners
 
     @staticmethod
     def build(fov_deg: float, radius: float) -> ViewCone:
@@ -100,19 +112,24 @@ class ViewCone:
                 bearing = abs(math.atan2(s, f))
                 if bearing <= half + math.atan2(0.5, dist):
                     base.append((f, s))
-        targets, between = [], []
+        targets, between, corners = [], [], []
         for h in range(4):
             fw, rt = FORWARD[h], RIGHT[h]
             offs = [(int(f * fw[0] + s * rt[0]), int(f * fw[1] + s * rt[1])) for f, s in base]
-            segs = [sorted(segment_cells(dx, dy)) for dx, dy in offs]
-            width = max(1, max((len(s) for s in segs), default=1))
+            los = [segment_cells(dx, dy) for dx, dy in offs]
+            width = max(1, max((len(c) for c, _ in los), default=1))
+            n_corner = max(1, max((len(p) for _, p in los), default=1))
             tab = np.zeros((len(offs), width, 2), dtype=np.int64)
-            for i, seg in enumerate(segs):
-                if seg:
-                    tab[i, : len(seg)] = np.array(seg, dtype=np.int64)
+            ctab = np.zeros((len(offs), n_corner, 2, 2), dtype=np.int64)
+            for i, (crossed, pairs) in enumerate(los):
+                if crossed:
+                    tab[i, : len(crossed)] = np.array(sorted(crossed), dtype=np.int64)
+                if pairs:
+                    ctab[i, : len(pairs)] = np.array(sorted(pairs), dtype=np.int64)
             targets.append(np.array(offs, dtype=np.int64).reshape(-1, 2))
             between.append(tab)
-        return ViewCone(targets=tuple(targets), between=tuple(between))
+            corners.append(ctab)
+        return ViewCone(targets=tuple(targets), between=tuple(between), corners=tuple(corners))
 
 
 def crop_offsets(size: int) -> tuple[np.ndarray, ...]:

@@ -224,6 +224,7 @@ class MultiONEnv(MiniGridEnv):
             return
         self._cone_targets = [geo.flat_offsets(t) for t in self.cone.targets]
         self._cone_between = [geo.flat_offsets(b) for b in self.cone.between]
+        self._cone_corners = [geo.flat_offsets(c) for c in self.cone.corners]  # (N, P, 2)
         self._crop_flat = [geo.flat_offsets(c).reshape(-1) for c in self._crop_offsets]
         self._flat_cache_width = geo.padded_width
 
@@ -367,7 +368,9 @@ class MultiONEnv(MiniGridEnv):
         x, y = self.agent_pos
         base = geo.flat_index(x, y)
         h = self.agent_dir
-        blocked = geo.walls_flat[base + self._cone_between[h]].any(axis=1)
+        walls = geo.walls_flat
+        blocked = walls[base + self._cone_between[h]].any(axis=1)
+        blocked |= walls[base + self._cone_corners[h]].all(axis=2).any(axis=1)
         return np.concatenate(([base], base + self._cone_targets[h][~blocked]))
 
     def _reveal(self) -> None:

@@ -174,7 +174,8 @@ def test_same_seed_same_episode_and_different_seed_differs():
         for key in oa:
             assert np.array_equal(oa[key], ob[key])
         assert np.array_equal(xa, xb)
-    assert any(not np.array_equal(oa["rgbd"], oc["rgbd"]) for (oa, _), (oc, _) in zip(a, c, strict=False))
+    pairs = zip(a, c, strict=False)
+    assert any(not np.array_equal(oa["rgbd"], oc["rgbd"]) for (oa, _), (oc, _) in pairs)
 
 
 @pytest.mark.parametrize(
