@@ -1,0 +1,309 @@
+"""``tbro run navigation``: train a MultiON baseline agent with PPO + GRU and evaluate it.
+
+Run folder layout (every file written atomically; a rerun into the same folder resumes from the
+last checkpoint and skips finished seeds)::
+
+    config.json                 the NavigationConfig
+    seed_S/checkpoint.pt        trainer state at the last chunk boundary
+    seed_S/learning_curve.csv   one row per PPO update (episode metrics, losses, fps)
+    seed_S/policy.pt            final network weights
+    seed_S/eval_episodes.csv    one row per evaluation episode and split
+    seed_S/eval_metrics.json    per-split mean / std of Success, Progress, SPL, PPL
+    seed_S/episode.png          a rendered test episode (egocentric RGB, depth, top-down)
+    learning_curves.csv         all seeds' curves
+    metrics.csv / metrics.json  the table: mean over seeds, std over seeds and over episodes
+    summary.md                  the same table in markdown (printed by the CLI)
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any, ClassVar, Literal
+
+import torch
+from tqdm.auto import tqdm
+
+import tbro
+from domains.navigation.agents import AGENTS, PolicyConfig, PPOConfig
+from domains.navigation.train import (
+    METRICS,
+    aggregate_seeds,
+    evaluate_splits,
+    load_checkpoint,
+    make_env_factory,
+    save_episode_render,
+    total_updates_for,
+    train_seed,
+)
+from tbro.io import atomic_torch_save, atomic_write_csv, atomic_write_json, atomic_write_text
+
+EVAL_SPLITS = ("train", "val", "test", "test_family")
+#: config keys that do not change training (so they may differ on a resume)
+EVAL_ONLY = ("seeds", "eval_splits", "eval_episodes", "eval_deterministic", "render")
+
+
+@dataclass(frozen=True)
+class NavigationConfig:
+    """MultiON experiment: one agent, one task, PPO for ``total_frames`` per seed, evaluation
+    on unseen layouts."""
+
+    agent: Literal["nomap", "oraclemap", "oracleegomap", "oracleegomap_aux"] = "oracleegomap"
+    task: Literal["smon", "umon"] = "smon"
+    m: int = 2
+    k: int = 8
+    total_frames: int = 16_384
+    num_envs: int = 8
+    rollout_len: int = 128
+    epochs: int = 4
+    num_minibatches: int = 2
+    lr: float = 2.5e-4
+    hidden: int = 128
+    max_steps: int = 250
+    crop_size: int = 15
+    env_size: int = 17
+    n_train_layouts: int = 20
+    checkpoint_every: int = 5
+    seeds: tuple[int, ...] = (0,)
+    eval_splits: tuple[str, ...] = ("test",)
+    eval_episodes: int = 50
+    eval_deterministic: bool = False
+    render: bool = True
+
+    def __post_init__(self) -> None:
+        if self.agent not in AGENTS:
+            raise ValueError(
+                f"config key 'agent' must be one of {sorted(AGENTS)}, got {self.agent!r}"
+            )
+        if self.task not in ("smon", "umon"):
+            raise ValueError(f"config key 'task' must be 'smon' or 'umon', got {self.task!r}")
+        if self.m not in (1, 2, 3):
+            raise ValueError(f"config key 'm' must be 1, 2 or 3, got {self.m!r}")
+        if not isinstance(self.k, int) or not self.m <= self.k <= 8:
+            raise ValueError(f"config key 'k' must be an int in [m, 8], got {self.k!r}")
+        positive = (
+            "total_frames",
+            "num_envs",
+            "rollout_len",
+            "epochs",
+            "num_minibatches",
+            "hidden",
+            "max_steps",
+            "n_train_layouts",
+            "checkpoint_every",
+            "eval_episodes",
+        )
+        for key in positive:
+            v = getattr(self, key)
+            if not isinstance(v, int) or isinstance(v, bool) or v < 1:
+                raise ValueError(f"config key '{key}' must be a positive int, got {v!r}")
+        if self.num_envs % self.num_minibatches:
+            raise ValueError(
+                f"config key 'num_minibatches' ({self.num_minibatches}) must "
+                f"divide num_envs ({self.num_envs})"
+            )
+        if not (isinstance(self.lr, float | int) and 0 < self.lr < 1):
+            raise ValueError(f"config key 'lr' must be in (0, 1), got {self.lr!r}")
+        if self.crop_size < 3 or self.crop_size % 2 == 0:
+            raise ValueError(f"config key 'crop_size' must be odd and >= 3, got {self.crop_size!r}")
+        if self.env_size < 9:
+            raise ValueError(f"config key 'env_size' must be >= 9, got {self.env_size!r}")
+        if not self.seeds or len(set(self.seeds)) != len(self.seeds):
+            raise ValueError(
+                f"config key 'seeds' must be non-empty and distinct, got {self.seeds!r}"
+            )
+        bad = [s for s in self.eval_splits if s not in EVAL_SPLITS]
+        if bad or not self.eval_splits:
+            raise ValueError(
+                f"config key 'eval_splits' must be drawn from {list(EVAL_SPLITS)}, "
+                f"got {list(self.eval_splits)}"
+            )
+
+    def ppo(self) -> PPOConfig:
+        return PPOConfig(
+            num_envs=self.num_envs,
+            rollout_len=self.rollout_len,
+            epochs=self.epochs,
+            num_minibatches=self.num_minibatches,
+            lr=float(self.lr),
+            chunk_updates=self.checkpoint_every,
+        )
+
+    def policy(self) -> PolicyConfig:
+        return PolicyConfig(hidden=self.hidden)
+
+    def training_meta(self, seed: int) -> dict[str, Any]:
+        """The keys a checkpoint must agree on to be resumed."""
+        d = {k: v for k, v in asdict(self).items() if k not in EVAL_ONLY}
+        d["seed"] = int(seed)
+        return d
+
+
+class NavigationDomain(tbro.Domain):
+    """MultiON on minigrid: NoMap / OracleMap / OracleEgoMap (+aux) PPO + GRU baselines."""
+
+    name: ClassVar[str] = "navigation"
+    Config: ClassVar[type] = NavigationConfig
+    presets: ClassVar[dict[str, dict[str, Any]]] = {
+        # about 1-3 minutes on 2 shared cores: a smoke run with every output file
+        "quick": {"total_frames": 16_384, "eval_episodes": 50, "seeds": (0,)},
+        # the paper-style run: ~2M frames per seed (hours on this machine), 3 seeds
+        "full": {
+            "total_frames": 2_000_000,
+            "max_steps": 500,
+            "seeds": (0, 1, 2),
+            "eval_splits": ("test", "test_family"),
+            "eval_episodes": 500,
+            "checkpoint_every": 20,
+        },
+    }
+
+    def run(self, run_dir: Path, progress: bool = True) -> dict[str, Any]:
+        """Train every seed (resuming), evaluate, write the table; return the per-split metrics."""
+        torch.set_num_threads(1)
+        cfg: NavigationConfig = self.config
+        run_dir = Path(run_dir)
+        run_dir.mkdir(parents=True, exist_ok=True)
+        atomic_write_json(run_dir / "config.json", asdict(cfg))
+        env_kw = {"size": cfg.env_size, "n_train_layouts": cfg.n_train_layouts}
+        common = dict(
+            m=cfg.m, k=cfg.k, max_steps=cfg.max_steps, crop_size=cfg.crop_size, env_kwargs=env_kw
+        )
+        make_train = make_env_factory(cfg.agent, cfg.task, split="train", **common)
+        factories = {
+            s: make_env_factory(cfg.agent, cfg.task, split=s, **common) for s in cfg.eval_splits
+        }
+        render_split = "test" if "test" in cfg.eval_splits else cfg.eval_splits[0]
+        make_render = make_env_factory(
+            cfg.agent, cfg.task, split=render_split, render_mode="rgb_array", **common
+        )
+        ppo = cfg.ppo()
+        fpu = ppo.frames_per_update
+        n_updates = total_updates_for(cfg.total_frames, ppo)
+        bar = tqdm(
+            total=len(cfg.seeds) * n_updates * fpu,
+            unit="frame",
+            unit_scale=True,
+            disable=not progress,
+            desc=f"navigation {cfg.agent} {cfg.task}",
+        )
+        per_seed: list[dict[str, dict[str, float]]] = []
+        curves: list[dict[str, Any]] = []
+        try:
+            for seed in cfg.seeds:
+                sd = run_dir / f"seed_{seed}"
+                summary, rows = self._run_seed(
+                    cfg, seed, sd, make_train, factories, make_render, bar, fpu, n_updates
+                )
+                per_seed.append(summary)
+                curves += [{"seed": seed, **r} for r in rows]
+        finally:
+            bar.close()
+        atomic_write_csv(run_dir / "learning_curves.csv", curves)
+        agg = aggregate_seeds(per_seed)
+        table = []
+        for split, row in agg.items():
+            table.append(
+                {
+                    "agent": cfg.agent,
+                    "task": cfg.task,
+                    "m": cfg.m,
+                    "split": split,
+                    "frames_per_seed": n_updates * fpu,
+                    **row,
+                }
+            )
+        atomic_write_csv(run_dir / "metrics.csv", table)
+        result = {
+            "agent": cfg.agent,
+            "task": cfg.task,
+            "m": cfg.m,
+            "frames_per_seed": n_updates * fpu,
+            "seeds": list(cfg.seeds),
+            "splits": agg,
+        }
+        atomic_write_json(run_dir / "metrics.json", result)
+        atomic_write_text(run_dir / "summary.md", _markdown(table))
+        return result
+
+    @staticmethod
+    def _run_seed(
+        cfg: NavigationConfig,
+        seed: int,
+        sd: Path,
+        make_train: Any,
+        factories: dict[str, Any],
+        make_render: Any,
+        bar: Any,
+        fpu: int,
+        n_updates: int,
+    ) -> tuple[dict[str, dict[str, float]], list[dict[str, Any]]]:
+        meta = cfg.training_meta(seed)
+        eval_path = sd / "eval_metrics.json"
+        eval_key = {
+            "meta": meta,
+            "eval_splits": list(cfg.eval_splits),
+            "eval_episodes": cfg.eval_episodes,
+            "eval_deterministic": cfg.eval_deterministic,
+        }
+        state = load_checkpoint(sd / "checkpoint.pt")
+        if state is not None:
+            bar.update(int(state["trainer"]["update_idx"]) * fpu)
+        if eval_path.exists() and state is not None:
+            done = json.loads(eval_path.read_text())
+            if done.get("key") == eval_key and state["trainer"]["update_idx"] == n_updates:
+                return done["metrics"], list(state["trainer"]["rows"])
+
+        def on_update(row: dict[str, float]) -> None:
+            bar.update(fpu)
+            post = {k: f"{row[f'ep_{k}']:.2f}" for k in ("return", "success") if f"ep_{k}" in row}
+            bar.set_postfix(seed=seed, **post)
+
+        policy, rows = train_seed(
+            cfg.agent,
+            make_train,
+            cfg.policy(),
+            cfg.ppo(),
+            cfg.total_frames,
+            seed,
+            run_dir=sd,
+            meta=meta,
+            on_update=on_update,
+        )
+        atomic_torch_save(policy.state_dict(), sd / "policy.pt")
+        ep_rows, summary = evaluate_splits(
+            policy,
+            factories,
+            cfg.eval_episodes,
+            seed=10_000 + seed,
+            num_envs=min(8, cfg.eval_episodes),
+            deterministic=cfg.eval_deterministic,
+        )
+        atomic_write_csv(sd / "eval_episodes.csv", ep_rows)
+        if cfg.render:
+            save_episode_render(policy, make_render, sd / "episode.png", seed=seed)
+        atomic_write_json(eval_path, {"key": eval_key, "metrics": summary})
+        return summary, rows
+
+
+def _markdown(table: list[dict[str, Any]]) -> str:
+    """Success / Progress / SPL / PPL as mean ± std over seeds (± std over episodes if 1 seed)."""
+    names = {"success": "Success", "progress": "Progress", "spl": "SPL", "ppl": "PPL"}
+    head = (
+        "| agent | task | m | split | seeds | frames/seed | "
+        + " | ".join(names[m] for m in METRICS)
+        + " |"
+    )
+    lines = [head, "|---|---|---|---|---|---|" + "---|" * len(METRICS)]
+    for r in table:
+        std_kind = "seed_std" if r["seeds"] > 1 else "episode_std"
+        cells = [f"{r[f'{m}_mean']:.3f} ± {r[f'{m}_{std_kind}']:.3f}" for m in METRICS]
+        lines.append(
+            f"| {r['agent']} | {r['task']} | {r['m']} | {r['split']} | "
+            f"{int(r['seeds'])} | {r['frames_per_seed']} | " + " | ".join(cells) + " |"
+        )
+    note = (
+        "\n± is the std over seeds (over episodes when there is one seed); metrics.csv has both.\n"
+    )
+    return "\n".join(lines) + "\n" + note
