@@ -166,6 +166,7 @@ class LayoutGeometry:
         self.inside_flat = inside.reshape(-1)
         self._fields: dict[tuple[int, int], np.ndarray] = {}
         self._rays: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}
+        self.visibility: dict[tuple, np.ndarray] = {}  # (cone key, x, y, heading) -> flat idx
         self.free_cells = layout.free_cells()
 
     def flat_index(self, x: int, y: int) -> int:

@@ -188,6 +188,7 @@ class MultiONEnv(MiniGridEnv):
         )
         self.camera = Camera(image_width, image_height, hfov, max_depth)
         self.cone = ViewCone.build(fog_fov, self.fog_radius)
+        self._cone_key = (float(fog_fov), self.fog_radius)
         self.pad = max(crop_size // 2, int(math.ceil(self.fog_radius))) + 1
         self._crop_offsets = crop_offsets(crop_size)
         self._flat_cache_width = -1
@@ -242,7 +243,7 @@ class MultiONEnv(MiniGridEnv):
         geo = layout_geometry(layout, self.pad)
         self._geo = geo
         self._set_flat_tables(geo)
-        self._wall_depth, self._wall_side = self.camera.wall_table(geo)
+        self._wall_depth, self._wall_pixels = self.camera.wall_table(geo)
         free = geo.free_cells
         m = self.num_goals
 
@@ -363,15 +364,22 @@ class MultiONEnv(MiniGridEnv):
         return math.hypot(gx - x, gy - y) <= self.success_radius
 
     def _visible_flat(self) -> np.ndarray:
-        """Flat padded indices of the cells the agent sees now (view cone, wall occlusion)."""
+        """Flat padded indices of the cells the agent sees now (view cone, wall occlusion).
+        Static per (layout, pose), so memoised on the layout geometry."""
         geo = self._geo
         x, y = self.agent_pos
-        base = geo.flat_index(x, y)
         h = self.agent_dir
-        walls = geo.walls_flat
-        blocked = walls[base + self._cone_between[h]].any(axis=1)
-        blocked |= walls[base + self._cone_corners[h]].all(axis=2).any(axis=1)
-        return np.concatenate(([base], base + self._cone_targets[h][~blocked]))
+        key = (self._cone_key, x, y, h)
+        vis = geo.visibility.get(key)
+        if vis is None:
+            base = geo.flat_index(x, y)
+            walls = geo.walls_flat
+            blocked = walls[base + self._cone_between[h]].any(axis=1)
+            blocked |= walls[base + self._cone_corners[h]].all(axis=2).any(axis=1)
+            vis = np.concatenate(([base], base + self._cone_targets[h][~blocked]))
+            vis.setflags(write=False)
+            geo.visibility[key] = vis
+        return vis
 
     def _reveal(self) -> None:
         self._explored[self._visible_flat()] = True
@@ -398,7 +406,7 @@ class MultiONEnv(MiniGridEnv):
         x, y = self.agent_pos
         h = self.agent_dir
         rgbd = self.camera.render(
-            self._wall_depth[y, x, h], self._wall_side[y, x, h], (x, y), h,
+            self._wall_depth[y, x, h], self._wall_pixels[y, x, h], (x, y), h,
             self._object_cells, self._object_rgb,
         )
         goal = np.zeros(self.num_categories, dtype=np.float32)

@@ -56,7 +56,8 @@ class Camera:
         return (self.width, self.height, self.hfov_deg)
 
     def wall_table(self, geo: LayoutGeometry) -> tuple[np.ndarray, np.ndarray]:
-        """(H, W, 4, ncols) perpendicular wall depth and hit side for every free cell and heading,
+        """Per free cell and heading: (H, W, 4, ncols) perpendicular wall depth and
+        (H, W, 4, 4, 1, ncols) wall pixel values (shaded RGB, normalised depth) of each column;
         cached on the geometry object."""
         cached = geo._rays.get(self.key)
         if cached is not None:
@@ -101,64 +102,99 @@ class Camera:
             sdy[go_y & ~hit] += ddy[go_y & ~hit]
             active &= ~hit
         table_depth = np.full((gh, gw, 4, self.width), np.inf, dtype=np.float32)
-        table_side = np.zeros((gh, gw, 4, self.width), dtype=np.uint8)
         table_depth[cells[:, 1], cells[:, 0]] = depth.reshape(n, 4, self.width)
-        table_side[cells[:, 1], cells[:, 0]] = side.reshape(n, 4, self.width)
+        pixels = np.zeros((gh, gw, 4, 4, 1, self.width), dtype=np.float32)
+        d = depth.reshape(n, 4, self.width)
+        rgb = WALL_RGB[side.reshape(n, 4, self.width)] * self._shade(d)[..., None]  # (n,4,W,3)
+        pixels[cells[:, 1], cells[:, 0], :, :3, 0, :] = np.moveaxis(rgb, -1, -2)
+        pixels[cells[:, 1], cells[:, 0], :, 3, 0, :] = self._norm(d)
         table_depth.setflags(write=False)
-        table_side.setflags(write=False)
-        geo._rays[self.key] = (table_depth, table_side)
-        return table_depth, table_side
+        pixels.setflags(write=False)
+        geo._rays[self.key] = (table_depth, pixels)
+        return table_depth, pixels
+
+    def _background(self) -> np.ndarray:
+        """(4, H, W) floor / ceiling image with no walls (shaded RGB + normalised depth)."""
+        bg = getattr(self, "_bg", None)
+        if bg is None:
+            depth = np.broadcast_to(self.row_depth[:, None], (self.height, self.width))
+            rgb = np.where(self.lower_half, FLOOR_RGB[:, None, None], CEILING_RGB[:, None, None])
+            bg = np.concatenate([rgb * self._shade(depth)[None], self._norm(depth)[None]])
+            bg = np.ascontiguousarray(bg, dtype=np.float32)
+            self._bg = bg
+        return bg
+
+    def _shade(self, depth: np.ndarray) -> np.ndarray:
+        return 1.0 - 0.6 * np.minimum(depth / self.max_depth, 1.0)
+
+    def _norm(self, depth: np.ndarray) -> np.ndarray:
+        return np.minimum(depth / self.max_depth, 1.0)
 
     def render(
         self,
         wall_depth: np.ndarray,
-        wall_side: np.ndarray,
+        wall_pixels: np.ndarray,
         agent_xy: tuple[int, int],
         heading: int,
         object_xy: np.ndarray,
         object_rgb: np.ndarray,
     ) -> np.ndarray:
-        """Compose a (4, H, W) float32 RGB-D image in [0, 1] from one column table row plus the
-        objects (``object_xy`` (n, 2) cells, ``object_rgb`` (n, 3) in [0, 1])."""
-        depth = np.minimum(self.row_depth[:, None], wall_depth[None, :])  # (H, W)
+        """Compose a (4, H, W) float32 RGB-D image in [0, 1] from one row of the wall table
+        (``wall_depth`` (ncols,), ``wall_pixels`` (4, 1, ncols)) plus the objects
+        (``object_xy`` (n, 2) cells, ``object_rgb`` (n, 3) in [0, 1]).
+
+        Pixel values: RGB = colour * (1 - 0.6 * depth / max_depth), depth channel =
+        min(depth / max_depth, 1), depth in cells along the heading (perpendicular distance)."""
         is_wall = self.row_depth[:, None] > wall_depth[None, :]
-        base = np.where(self.lower_half, FLOOR_RGB[:, None, None], CEILING_RGB[:, None, None])
-        rgb = np.where(is_wall[None], WALL_RGB[wall_side].T[:, None, :], base)  # (3, H, W)
+        out = np.where(is_wall, wall_pixels, self._background())
         if len(object_xy):
-            self._draw_objects(rgb, depth, agent_xy, heading, object_xy, object_rgb)
-        shade = 1.0 - 0.6 * np.minimum(depth / self.max_depth, 1.0)
-        out = np.empty((4, self.height, self.width), dtype=np.float32)
-        np.multiply(rgb, shade[None], out=out[:3])
-        np.minimum(depth / self.max_depth, 1.0, out=out[3])
+            self._draw_objects(out, wall_depth, agent_xy, heading, object_xy, object_rgb)
         return out
 
     def _draw_objects(
         self,
-        rgb: np.ndarray,
-        depth: np.ndarray,
+        out: np.ndarray,
+        wall_depth: np.ndarray,
         agent_xy: tuple[int, int],
         heading: int,
         object_xy: np.ndarray,
         object_rgb: np.ndarray,
     ) -> None:
-        rel = object_xy - np.asarray(agent_xy)
-        f = rel @ FORWARD[heading]
-        s = rel @ RIGHT[heading]
-        for i in np.nonzero(f > 0)[0]:
-            fi = float(f[i])
-            centre = self.width / 2.0 + self.focal * float(s[i]) / fi
-            half_w = self.focal * self.object_radius / fi
-            c0 = max(0, int(math.floor(centre - half_w)))
-            c1 = min(self.width, int(math.ceil(centre + half_w)))
-            if c0 >= c1:
+        """Paint upright cylinders (billboards) into ``out`` with a per-pixel depth test."""
+        # Few objects: plain Python scalars beat numpy's per-call overhead here.
+        ax, ay = agent_xy
+        fx, fy = (int(v) for v in FORWARD[heading])
+        rx, ry = (int(v) for v in RIGHT[heading])
+        half_fov = (self.width / 2.0) / self.focal
+        visible = []
+        for i, (ox, oy) in enumerate(object_xy.tolist()):
+            dx, dy = ox - ax, oy - ay
+            f = dx * fx + dy * fy
+            s = dx * rx + dy * ry
+            if f <= 0 or abs(s) - self.object_radius >= f * half_fov:
+                continue
+            centre = self.width / 2.0 + self.focal * s / f
+            half_w = self.focal * self.object_radius / f
+            lo = max(0, math.floor(centre - half_w))
+            hi = min(self.width, math.ceil(centre + half_w))
+            if lo < hi:
+                visible.append((float(f), i, centre, half_w, lo, hi))
+        # Far to near, so nearer objects overwrite; walls occlude via the column depth.
+        for fi, i, centre, half_w, lo, hi in sorted(visible, reverse=True):
+            cols = (np.abs(self.column_centres[lo:hi] - centre) < half_w) & (
+                wall_depth[lo:hi] > fi
+            )
+            if not cols.any():
                 continue
             top = self.focal * (0.5 - self.object_height) / fi  # screen v of the object's top
             bottom = self.focal * 0.5 / fi  # screen v of its base on the floor
-            rows = (self.row_v > top) & (self.row_v < bottom)
-            cols = np.abs(self.column_centres[c0:c1] - centre) < half_w
-            mask = rows[:, None] & cols[None, :] & (depth[:, c0:c1] > fi)
-            if not mask.any():
+            r0 = int(np.searchsorted(self.row_v, top, side="right"))
+            r1 = int(np.searchsorted(self.row_v, bottom, side="left"))
+            if r0 >= r1:
                 continue
-            depth[:, c0:c1][mask] = fi
-            for ch in range(3):
-                rgb[ch, :, c0:c1][mask] = object_rgb[i, ch]
+            shade = 1.0 - 0.6 * min(fi / self.max_depth, 1.0)
+            value = np.empty((4, 1, 1), dtype=np.float32)
+            value[:3, 0, 0] = object_rgb[i] * shade
+            value[3, 0, 0] = min(fi / self.max_depth, 1.0)
+            region = out[:, r0:r1, lo:hi]
+            region[:, :, cols] = value
