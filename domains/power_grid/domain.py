@@ -1,0 +1,285 @@
+"""``PowerGridDomain``: robust battery dispatch on a 3-phase LinDistFlow feeder, ETO vs NeuRO.
+
+The NeuRO paper's Appendix G case study, with the modelling errors fixed (DESIGN 3 and 8). An LSTM
+over the last K irregularly sampled hours of (humidity, sunlight, precipitation, price, dt) predicts
+a set for the next T hourly prices (a box: centre + radius, or a PICNN sublevel set); conformal
+calibration sizes it; the dispatch minimises the worst-case energy cost over the set. Prices are
+standardised with training statistics (y = mu + sigma * u); the sets live in u-space. Reported
+metrics are in physical units: prediction MSE in ($/MWh)^2 and task loss in $ per day.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, ClassVar
+
+import numpy as np
+import pandas as pd
+import torch
+
+import tbro
+from tbro.io import atomic_write_csv, atomic_write_json, atomic_write_text
+
+from .data import FEATURES, Standardiser, chronological_split, generate_series, make_windows
+from .dispatch import DispatchModel, DispatchProblem
+from .feeder import Feeder, default_feeder
+from .model import IrregularLSTM
+
+SET_KINDS = ("box", "picnn")
+
+
+@dataclass(frozen=True)
+class PowerGridConfig(tbro.SupervisedConfig):
+    """Experiment settings (typed: an unknown key is an error).
+
+    ``task_scale`` ($) divides the realised cost inside training and the core's ``task_loss``
+    column, so that 0.8 * MSE (standardised) + 0.2 * task are of comparable size; the domain's own
+    table reports dollars. ``feeder_json`` replaces the default 7-node feeder by a JSON file.
+    """
+
+    data_seed: int = 0
+    n_days: int = 365
+    history: int = 48
+    horizon: int = 24
+    missing_rate: float = 0.1
+    outage_rate: float = 0.01
+    split: tuple[float, ...] = (0.6, 0.15, 0.1, 0.15)
+    hidden: int = 32
+    picnn_hidden: int = 16
+    picnn_layers: int = 2
+    reg: float = 100.0
+    task_scale: float = 100.0
+    feeder_json: str = ""
+    plot_days: int = 7
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        bad = [s for s in self.sets if s not in SET_KINDS]
+        if bad:
+            raise ValueError(f"sets must be drawn from {list(SET_KINDS)}, got {bad}")
+        if self.horizon < 1:
+            raise ValueError(f"horizon must be >= 1, got {self.horizon}")
+        if self.history < 2:
+            raise ValueError(f"history must be >= 2, got {self.history}")
+        if self.n_days < 30:
+            raise ValueError(f"n_days must be >= 30, got {self.n_days}")
+        if len(self.split) != 4:
+            raise ValueError(f"split must have 4 fractions (train, cal, val, test), got {self.split}")
+        if not self.task_scale > 0:
+            raise ValueError(f"task_scale must be > 0, got {self.task_scale}")
+
+
+class PowerGridDomain(tbro.SupervisedDomain):
+    """Robust battery dispatch on a 3-phase LinDistFlow feeder (NeuRO Appendix G)."""
+
+    name: ClassVar[str] = "power_grid"
+    Config: ClassVar[type] = PowerGridConfig
+    presets: ClassVar[dict[str, dict[str, Any]]] = {
+        # < 5 min on 2 shared cores: one seed, both set families, all three methods, short training
+        "quick": {
+            "seeds": (0,),
+            "sets": ("box", "picnn"),
+            "methods": ("eto", "e2e", "e2e_gvm"),
+            "n_days": 365,
+            "epochs": 25,
+            "e2e_epochs": 2,
+            "batch_size": 32,
+            "patience": 5,
+        },
+        # paper scale: three years of data, five seeds
+        "full": {
+            "seeds": (0, 1, 2, 3, 4),
+            "sets": ("box", "picnn"),
+            "methods": ("eto", "e2e", "e2e_gvm"),
+            "n_days": 1095,
+            "epochs": 40,
+            "e2e_epochs": 4,
+            "batch_size": 64,
+            "patience": 6,
+        },
+    }
+
+    def __init__(self, config: PowerGridConfig | None = None) -> None:
+        super().__init__(config)
+        c = self.config
+        self.feeder: Feeder = Feeder.from_json(c.feeder_json) if c.feeder_json else default_feeder()
+        self._splits: tbro.DataSplits | None = None
+        self._layers: dict[str, tuple[tbro.RobustLayer, DispatchProblem]] = {}
+        self.price_mean = math.nan
+        self.price_scale = math.nan
+        self.model: DispatchModel | None = None
+        self.origins: dict[str, np.ndarray] = {}
+
+    # ------------------------------------------------------------------------------------- data
+    def data(self, seed: int = 0) -> tbro.DataSplits:
+        """Chronological splits of the synthetic series (``config.data_seed``; the same for every
+        training seed, so seeds vary only the networks). X standardised per feature, Y as
+        standardised prices, both with training statistics only."""
+        if self._splits is not None:
+            return self._splits
+        c = self.config
+        series = generate_series(
+            c.n_days, seed=c.data_seed, missing_rate=c.missing_rate, outage_rate=c.outage_rate
+        )
+        X, Y, origins = make_windows(series, history=c.history, horizon=c.horizon, stride=24)
+        parts = chronological_split(len(X), tuple(c.split))  # type: ignore[arg-type]
+        tr = parts[0]
+        xs = Standardiser.fit(X[tr])
+        mu, sd = float(Y[tr].mean()), float(Y[tr].std())
+        self._set_price_standardisation(mu, sd)
+
+        def pack(sl: slice) -> tuple[torch.Tensor, torch.Tensor]:
+            return (
+                torch.tensor(xs(X[sl]), dtype=torch.float32),
+                torch.tensor((Y[sl] - mu) / sd, dtype=torch.float32),
+            )
+
+        names = ("train", "cal", "val", "test")
+        self.origins = {n: origins[p] for n, p in zip(names, parts, strict=True)}
+        self._splits = tbro.DataSplits(*(pack(p) for p in parts))
+        return self._splits
+
+    def _set_price_standardisation(self, mu: float, sd: float) -> None:
+        self.price_mean, self.price_scale = mu, sd
+        self.model = DispatchModel(
+            self.feeder,
+            horizon=self.config.horizon,
+            price_mean=mu,
+            price_scale=sd,
+            reg=self.config.reg,
+        )
+        self._layers = {}
+
+    def to_price(self, y: torch.Tensor) -> torch.Tensor:
+        """Standardised prices -> $/MWh."""
+        return self.price_mean + self.price_scale * y
+
+    # ------------------------------------------------------------------------------------- model
+    def make_predictor(self, set_kind: str) -> tbro.SetPredictor:
+        c = self.config
+        backbone = IrregularLSTM(len(FEATURES), hidden=c.hidden, dt_column=FEATURES.index("dt"))
+        if set_kind == "box":
+            return tbro.BoxPredictor(backbone, backbone.feat_dim, c.horizon)
+        if set_kind == "picnn":
+            self._require_data()
+            # physical price bounds keep the set compact: 0 <= y <= 10 * mean price
+            lower = (0.0 - self.price_mean) / self.price_scale
+            upper = (10.0 * self.price_mean - self.price_mean) / self.price_scale
+            return tbro.PICNNPredictor(
+                backbone,
+                backbone.feat_dim,
+                c.horizon,
+                hidden=c.picnn_hidden,
+                n_layers=c.picnn_layers,
+                lower=lower,
+                upper=upper,
+            )
+        raise ValueError(f"set_kind must be one of {list(SET_KINDS)}, got {set_kind!r}")
+
+    def _require_data(self) -> None:
+        if self.model is None:
+            self.data()
+
+    def layer(self, set_kind: str) -> tuple[tbro.RobustLayer, DispatchProblem]:
+        """The robust dispatch layer for ``set_kind`` (built once, then cached)."""
+        self._require_data()
+        if set_kind not in self._layers:
+            assert self.model is not None
+            nominal = self.model.build()
+            if set_kind == "box":
+                uset: tbro.UncertaintySet = tbro.BoxSet(self.config.horizon)
+            elif set_kind == "picnn":
+                uset = self.make_predictor("picnn").make_set()
+            else:
+                raise ValueError(f"set_kind must be one of {list(SET_KINDS)}, got {set_kind!r}")
+            rp = tbro.robust_counterpart(nominal.problem, uncertain=nominal.price, uset=uset)
+            layer = tbro.RobustLayer.from_robust(rp, variables=[nominal.x_ch, nominal.x_dis])
+            self._layers[set_kind] = (layer, nominal)
+        return self._layers[set_kind]
+
+    def decide(
+        self, set_kind: str, set_params: tuple[torch.Tensor, ...], x: torch.Tensor | None = None
+    ) -> tbro.LayerResult:
+        """Robust dispatch for a batch of sets in standardised price units.
+
+        Box: ``(center (B, T), radius (B, T) >= 0)``; PICNN: ``(A, b)`` of the lifted polyhedron.
+        """
+        T = self.config.horizon
+        params = tuple(torch.as_tensor(p) for p in set_params)
+        names = ("center", "radius") if set_kind == "box" else ("A", "b")
+        if len(params) != 2:
+            raise ValueError(f"set_params must be ({', '.join(names)}), got {len(params)} tensors")
+        for nm, p in zip(names, params, strict=True):
+            if not bool(torch.isfinite(p).all()):
+                raise ValueError(f"set_params {nm} contains NaN or inf values")
+        if set_kind == "box":
+            for nm, p in zip(names, params, strict=True):
+                if p.shape[-1] != T:
+                    raise ValueError(
+                        f"set_params {nm} must have horizon {T} in its last "
+                        f"dimension, got shape {tuple(p.shape)}"
+                    )
+            if bool((params[1] < 0).any()):
+                raise ValueError("set_params radius must be nonnegative")
+        layer, _ = self.layer(set_kind)
+        return layer(*(p.to(torch.float64) for p in params))
+
+    def task_loss(
+        self, y: torch.Tensor, result: tbro.LayerResult, x: torch.Tensor | None = None
+    ) -> torch.Tensor:
+        """Realised cost of the dispatch under the true prices (standardised ``y``), in units of
+        ``config.task_scale`` dollars (energy cost + the dispatch regulariser), shape (B,)."""
+        return self.realised_cost_usd(y, result) / self.config.task_scale
+
+    def realised_cost_usd(self, y: torch.Tensor, result: tbro.LayerResult) -> torch.Tensor:
+        """Realised cost in $ of ``result``'s dispatch under the true standardised prices ``y``."""
+        self._require_data()
+        assert self.model is not None
+        y = torch.as_tensor(y)
+        if y.shape[-1] != self.config.horizon:
+            raise ValueError(
+                f"y must have horizon {self.config.horizon} in its last dimension, got shape {tuple(y.shape)}"
+            )
+        if not bool(torch.isfinite(y).all()):
+            raise ValueError("y (true prices) contains NaN or inf values")
+        x_ch, x_dis = result.solution
+        p_ch, p_dis = self.model.powers(x_ch, x_dis)
+        prices = self.to_price(y.to(p_ch.dtype))
+        if prices.ndim == 1:
+            prices, p_ch, p_dis = prices[None], p_ch[None], p_dis[None]
+            return self.model.realised_cost(prices, p_ch, p_dis)[0]
+        return self.model.realised_cost(prices, p_ch, p_dis)
+
+    # ------------------------------------------------------------------------------------- run
+    def extra_metrics(self, set_kind, model, splits, alpha) -> dict[str, float]:
+        """Idle-battery cost on the test split (a decision-free reference, $ per day)."""
+        self._require_data()
+        assert self.model is not None
+        y = self.to_price(splits.test[1].to(torch.float64))
+        return {"extra_idle_cost_usd": float(self.model.no_battery_cost(y).mean())}
+
+    def report(
+        self, run_dir: Path, results: pd.DataFrame, summary: pd.DataFrame, models: dict, splits: dict
+    ) -> None:
+        """Table 6 in physical units (CSV, JSON, markdown) and the band and dispatch plots."""
+        from .report import dispatch_plot, price_band_plot, table6
+
+        table, md = table6(results, self.price_scale, self.config.task_scale)
+        atomic_write_csv(run_dir / "table6.csv", table)
+        atomic_write_json(run_dir / "table6.json", table.to_dict("records"))
+        atomic_write_text(run_dir / "table6.md", md + "\n")
+        # the CLI prints summary.md: put the physical-units table first, the core's table after it
+        core = (run_dir / "summary.md").read_text() if (run_dir / "summary.md").exists() else ""
+        atomic_write_text(
+            run_dir / "summary.md",
+            md + "\n\n(core summary, standardised MSE and task loss / task_scale)\n\n" + core,
+        )
+        seed = self.config.seeds[0]
+        sp = splits.get(seed, self.data(seed))
+        alpha = float(self.config.alphas[0])
+        box_models = {k[2]: v for k, v in models.items() if k[1] == "box" and k[3] == alpha}
+        if box_models:
+            price_band_plot(self, box_models, sp, alpha, run_dir / "price_band.png")
+            dispatch_plot(self, box_models, sp, alpha, run_dir / "dispatch.png")
