@@ -21,32 +21,43 @@ FORWARD = np.array([(1, 0), (0, 1), (-1, 0), (0, -1)], dtype=np.int64)
 RIGHT = np.array([(0, 1), (-1, 0), (0, -1), (1, 0)], dtype=np.int64)
 
 
-def bfs_distance_field(walls: np.ndarray, source: tuple[int, int]) -> np.ndarray:
-    """Geodesic (4-connected, walls block) distance in cells from ``source`` = (x, y) to every
-    cell; ``inf`` for walls and unreachable cells. Vectorised frontier expansion."""
+def bfs_distance_fields(walls: np.ndarray, sources: np.ndarray) -> np.ndarray:
+    """Geodesic (4-connected, walls block) distances in cells from each source (x, y) to every
+    cell: (n, H, W) float32, ``inf`` for walls and unreachable cells. All sources expand their
+    frontiers together with array shifts, so a whole layout's fields cost one batched BFS."""
+    walls = np.asarray(walls, dtype=bool)
     h, w = walls.shape
-    sx, sy = int(source[0]), int(source[1])
-    if not (0 <= sx < w and 0 <= sy < h):
-        raise ValueError(f"source {source} outside the {w}x{h} grid")
-    dist = np.full((h, w), np.inf, dtype=np.float32)
-    if walls[sy, sx]:
-        return dist
+    src = np.asarray(sources, dtype=np.int64).reshape(-1, 2)
+    if len(src) and (src[:, 0].min() < 0 or src[:, 0].max() >= w or src[:, 1].min() < 0
+                     or src[:, 1].max() >= h):
+        raise ValueError(f"sources outside the {w}x{h} grid")
+    n = len(src)
+    dist = np.full((n, h, w), np.inf, dtype=np.float32)
     free = ~walls
-    visited = np.zeros((h, w), dtype=bool)
-    frontier = np.zeros((h, w), dtype=bool)
-    frontier[sy, sx] = True
+    frontier = np.zeros((n, h, w), dtype=bool)
+    frontier[np.arange(n), src[:, 1], src[:, 0]] = True
+    frontier &= free
+    visited = frontier.copy()
+    nxt = np.empty_like(frontier)
     d = 0
     while frontier.any():
         dist[frontier] = d
-        visited |= frontier
-        nxt = np.zeros_like(frontier)
-        nxt[1:, :] |= frontier[:-1, :]
-        nxt[:-1, :] |= frontier[1:, :]
-        nxt[:, 1:] |= frontier[:, :-1]
-        nxt[:, :-1] |= frontier[:, 1:]
-        frontier = nxt & free & ~visited
+        nxt[:] = False
+        nxt[:, 1:, :] |= frontier[:, :-1, :]
+        nxt[:, :-1, :] |= frontier[:, 1:, :]
+        nxt[:, :, 1:] |= frontier[:, :, :-1]
+        nxt[:, :, :-1] |= frontier[:, :, 1:]
+        nxt &= free
+        nxt &= ~visited
+        visited |= nxt
+        frontier, nxt = nxt, frontier
         d += 1
     return dist
+
+
+def bfs_distance_field(walls: np.ndarray, source: tuple[int, int]) -> np.ndarray:
+    """(H, W) geodesic distances from one source cell (x, y); see ``bfs_distance_fields``."""
+    return bfs_distance_fields(walls, np.array([source]))[0]
 
 
 def segment_cells(dx: int, dy: int) -> tuple[set[tuple[int, int]], set[tuple[tuple[int, int], ...]]]:
@@ -164,10 +175,15 @@ class LayoutGeometry:
         inside = np.zeros_like(walls)
         inside[self.pad : self.pad + self.height, self.pad : self.pad + self.width] = True
         self.inside_flat = inside.reshape(-1)
-        self._fields: dict[tuple[int, int], np.ndarray] = {}
+        self._fields: np.ndarray | None = None  # (N free cells, H, W), built on first use
+        self._cell_index = np.full(layout.walls.shape, -1, dtype=np.int64)
         self._rays: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}
         self.visibility: dict[tuple, np.ndarray] = {}  # (cone key, x, y, heading) -> flat idx
+        self.minigrid_cells: list | None = None  # row-major minigrid Grid.grid template
         self.free_cells = layout.free_cells()
+        self._cell_index[self.free_cells[:, 1], self.free_cells[:, 0]] = np.arange(
+            len(self.free_cells)
+        )
 
     def flat_index(self, x: int, y: int) -> int:
         """Flat index of cell (x, y) in the padded arrays."""
@@ -178,14 +194,17 @@ class LayoutGeometry:
         return offsets[..., 1] * self.padded_width + offsets[..., 0]
 
     def distance_field(self, cell: tuple[int, int]) -> np.ndarray:
-        """(H, W) geodesic distances from ``cell``; memoised per cell (read-only array)."""
-        key = (int(cell[0]), int(cell[1]))
-        field = self._fields.get(key)
-        if field is None:
-            field = bfs_distance_field(self.layout.walls, key)
-            field.setflags(write=False)
-            self._fields[key] = field
-        return field
+        """(H, W) geodesic distances from ``cell`` (read-only). All free cells' fields are
+        computed together on the first call (one batched BFS) and kept."""
+        x, y = int(cell[0]), int(cell[1])
+        i = self._cell_index[y, x]
+        if i < 0:
+            return np.full(self._cell_index.shape, np.inf, dtype=np.float32)
+        if self._fields is None:
+            fields = bfs_distance_fields(self.layout.walls, self.free_cells)
+            fields.setflags(write=False)
+            self._fields = fields
+        return self._fields[i]
 
     def geodesic(self, a: tuple[int, int], b: tuple[int, int]) -> float:
         """Geodesic distance in cells between cells a and b (symmetric)."""

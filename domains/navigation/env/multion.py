@@ -302,9 +302,12 @@ class MultiONEnv(MiniGridEnv):
 
         # minigrid grid for rendering (walls share one instance: they are stateless).
         self.grid = Grid(width, height)
-        wall = Wall()
-        for y, x in zip(*np.nonzero(layout.walls), strict=True):
-            self.grid.set(int(x), int(y), wall)
+        template = geo.minigrid_cells
+        if template is None:  # the layout's walls as minigrid's flat cell list, built once
+            wall = Wall()
+            template = [wall if w else None for w in layout.walls.reshape(-1).tolist()]
+            geo.minigrid_cells = template
+        self.grid.grid = list(template)
         for (x, y), c in zip(self._object_cells, self._object_cats, strict=True):
             self.grid.set(int(x), int(y), CategoryObject(int(c)))
         self.mission = _mission()

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from domains.navigation.env import MAP_EXPLORED, MAP_FREE, MAP_OBJECTS, MAP_WALL, MultiONEnv
-from domains.navigation.env.geometry import FORWARD, RIGHT, bfs_distance_field
+from domains.navigation.env.geometry import FORWARD, RIGHT, bfs_distance_field, bfs_distance_fields
 from domains.navigation.layouts import generate_layout, layout_from_strings
 
 OPEN = layout_from_strings(["#" * 11] + ["#" + "." * 9 + "#"] * 9 + ["#" * 11])
@@ -42,6 +42,11 @@ def test_bfs_equals_floyd_warshall(seed):
             field = bfs_distance_field(walls, (x, y))
             expect = fw[y * 8 + x].reshape(7, 8) if not walls[y, x] else np.full((7, 8), np.inf)
             assert np.array_equal(field, expect.astype(np.float32)), (x, y)
+    # The batched BFS over all cells at once gives the same all-pairs matrix.
+    cells = np.array([(x, y) for y in range(7) for x in range(8)])
+    batched = bfs_distance_fields(walls, cells).reshape(56, 56)
+    fw[walls.reshape(-1)] = np.inf  # rows of wall sources: unreachable everywhere
+    assert np.array_equal(batched, fw.astype(np.float32))
 
 
 def test_env_geodesics_match_bfs_on_generated_layout():

@@ -1,0 +1,166 @@
+"""Environment throughput: tbro/MultiON-v0 (single, Sync/Async vectorised) vs plain minigrid.
+
+Random actions, episodes auto-reset (resets are included in the timing). Prints a table and writes
+``benchmarks/results/nav_env_speed.json``. Usage::
+
+    python benchmarks/nav_env_speed.py [--seconds 3] [--num-envs 8] [--out PATH]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import sys
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+os.environ.setdefault("PYGAME_HIDE_SUPPORT_PROMPT", "1")
+
+import gymnasium as gym  # noqa: E402
+import minigrid  # noqa: E402
+import numpy as np  # noqa: E402
+
+import domains.navigation  # noqa: E402, F401  (registers tbro/MultiON-v0)
+
+ENV_ID = "tbro/MultiON-v0"
+RESULTS = Path(__file__).resolve().parent / "results" / "nav_env_speed.json"
+
+
+def time_single(make: Callable[[], gym.Env], seconds: float, seed: int = 0) -> dict[str, Any]:
+    """Steps/s of one env with uniform random actions; resets count against the clock."""
+    env = make()
+    rng = np.random.default_rng(seed)
+    n_actions = int(env.action_space.n)
+    env.reset(seed=seed)
+    for a in rng.integers(n_actions, size=200):  # warm-up (layout caches, first resets)
+        _, _, te, tr, _ = env.step(int(a))
+        if te or tr:
+            env.reset()
+    steps = episodes = 0
+    actions = rng.integers(n_actions, size=1_000_000)
+    start = time.perf_counter()
+    while time.perf_counter() - start < seconds:
+        for _ in range(500):
+            _, _, te, tr, _ = env.step(int(actions[steps % len(actions)]))
+            steps += 1
+            if te or tr:
+                episodes += 1
+                env.reset()
+    elapsed = time.perf_counter() - start
+    env.close()
+    return {"steps": steps, "episodes": episodes, "seconds": elapsed,
+            "steps_per_s": steps / elapsed, "num_envs": 1}
+
+
+def time_vector(kind: str, make: Callable[[], gym.Env], num_envs: int, seconds: float,
+                seed: int = 0) -> dict[str, Any]:
+    """Env-steps/s (summed over envs) of a Sync/Async vector env, SAME_STEP autoreset."""
+    cls = gym.vector.SyncVectorEnv if kind == "sync" else gym.vector.AsyncVectorEnv
+    envs = cls([make] * num_envs, autoreset_mode=gym.vector.AutoresetMode.SAME_STEP)
+    rng = np.random.default_rng(seed)
+    envs.reset(seed=seed)
+    n_actions = int(envs.single_action_space.n)
+    for _ in range(20):
+        envs.step(rng.integers(n_actions, size=num_envs))
+    batches = episodes = 0
+    start = time.perf_counter()
+    while time.perf_counter() - start < seconds:
+        for _ in range(50):
+            _, _, te, tr, _ = envs.step(rng.integers(n_actions, size=num_envs))
+            episodes += int(np.sum(te | tr))
+            batches += 1
+    elapsed = time.perf_counter() - start
+    envs.close()
+    steps = batches * num_envs
+    return {"steps": steps, "episodes": episodes, "seconds": elapsed,
+            "steps_per_s": steps / elapsed, "num_envs": num_envs}
+
+
+def ours(agent: str, **kw: Any) -> Callable[[], gym.Env]:
+    def make() -> gym.Env:
+        return gym.make(ENV_ID, agent=agent, **kw)
+
+    return make
+
+
+def plain(env_id: str) -> Callable[[], gym.Env]:
+    def make() -> gym.Env:
+        return gym.make(env_id)
+
+    return make
+
+
+def main(argv: list[str] | None = None) -> dict[str, Any]:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--seconds", type=float, default=3.0, help="timing window per row")
+    parser.add_argument("--num-envs", type=int, default=8)
+    parser.add_argument("--out", type=Path, default=RESULTS)
+    parser.add_argument("--skip-async", action="store_true")
+    args = parser.parse_args(argv)
+
+    rows: list[dict[str, Any]] = []
+
+    def add(name: str, mode: str, result: dict[str, Any], obs: str) -> None:
+        row = {"env": name, "mode": mode, "obs": obs, **result}
+        rows.append(row)
+        print(f"{name:<34} {mode:<8} {row['num_envs']:>4} {row['steps_per_s']:>11,.0f}  {obs}",
+              flush=True)
+
+    print(f"{'env':<34} {'mode':<8} {'envs':>4} {'steps/s':>11}  obs")
+    print("-" * 100)
+    cfg = {"task": "smon", "m": 2, "k": 8}
+    obs_desc = {
+        "nomap": "rgbd 4x24x32 + goal + prev_action",
+        "oraclemap": "rgbd 4x24x32 + goal + prev_action + map 11x15x15",
+        "oracleegomap": "rgbd 4x24x32 + goal + prev_action + fog map 11x15x15",
+    }
+    for agent in ("nomap", "oraclemap", "oracleegomap"):
+        add(f"{ENV_ID} {agent}", "single", time_single(ours(agent, **cfg), args.seconds),
+            obs_desc[agent])
+    add(f"{ENV_ID} oracleegomap m=3 umon", "single",
+        time_single(ours("oracleegomap", task="umon", m=3, k=8), args.seconds),
+        obs_desc["oracleegomap"])
+    add(f"{ENV_ID} oracleegomap", "sync",
+        time_vector("sync", ours("oracleegomap", **cfg), args.num_envs, args.seconds),
+        obs_desc["oracleegomap"])
+    if not args.skip_async:
+        add(f"{ENV_ID} oracleegomap", "async",
+            time_vector("async", ours("oracleegomap", **cfg), args.num_envs, args.seconds),
+            obs_desc["oracleegomap"])
+    for env_id in ("MiniGrid-MultiRoom-N4-S5-v0", "MiniGrid-Empty-16x16-v0"):
+        add(env_id, "single", time_single(plain(env_id), args.seconds),
+            "minigrid default: image 7x7x3 symbolic + direction + mission")
+    add("MiniGrid-MultiRoom-N4-S5-v0", "sync",
+        time_vector("sync", plain("MiniGrid-MultiRoom-N4-S5-v0"), args.num_envs, args.seconds),
+        "minigrid default")
+
+    result = {
+        "benchmark": "nav_env_speed",
+        "description": "environment steps/s with uniform random actions, resets included; "
+                       "vector rows count env-steps summed over envs (SAME_STEP autoreset)",
+        "command": "python benchmarks/nav_env_speed.py " + " ".join(argv or sys.argv[1:]),
+        "seconds_per_row": args.seconds,
+        "machine": {
+            "platform": platform.platform(),
+            "python": platform.python_version(),
+            "cpu_count": os.cpu_count(),
+            "load_average_at_end": os.getloadavg() if hasattr(os, "getloadavg") else None,
+        },
+        "versions": {"numpy": np.__version__, "gymnasium": gym.__version__,
+                     "minigrid": minigrid.__version__},
+        "rows": rows,
+    }
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = args.out.with_suffix(".json.tmp")
+    tmp.write_text(json.dumps(result, indent=2) + "\n")
+    tmp.replace(args.out)
+    print(f"\nwrote {args.out}")
+    return result
+
+
+if __name__ == "__main__":
+    main()
