@@ -221,6 +221,24 @@ class DispatchModel:
         load = torch.as_tensor(self.load_total, dtype=prices.dtype)
         return self.feeder.dt_h * (prices * load).sum(-1)
 
+    def perfect_foresight_cost(self, prices: np.ndarray) -> np.ndarray:
+        """Realised cost ($) of the dispatch that knows the true prices ($/MWh, (N, T)): the
+        decision-quality floor that robust dispatches are compared against (regret)."""
+        prices = np.atleast_2d(np.asarray(prices, dtype=float))
+        if prices.shape[-1] != self.T:
+            raise ValueError(f"prices must have horizon {self.T}, got shape {prices.shape}")
+        if not np.all(np.isfinite(prices)):
+            raise ValueError("prices contains NaN or inf values")
+        dp = self.build()
+        out = np.empty(len(prices))
+        for i, y in enumerate(prices):
+            dp.price.value = (y - self.price_mean) / self.price_scale
+            dp.problem.solve(solver=cp.CLARABEL)
+            if dp.problem.status != "optimal":
+                raise RuntimeError(f"perfect-foresight dispatch {i}: solver status {dp.problem.status}")
+            out[i] = dp.problem.value * self.obj_scale
+        return out
+
     def check(self, p_ch: np.ndarray, p_dis: np.ndarray, tol: float = 1e-6) -> dict[str, float]:
         """Largest violation of every limit for one dispatch (nb, T), on the full (unpruned) model.
 

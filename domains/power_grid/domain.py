@@ -111,6 +111,7 @@ class PowerGridDomain(tbro.SupervisedDomain):
         self.price_scale = math.nan
         self.model: DispatchModel | None = None
         self.origins: dict[str, np.ndarray] = {}
+        self._references: dict[str, float] | None = None
 
     # ------------------------------------------------------------------------------------- data
     def data(self, seed: int = 0) -> tbro.DataSplits:
@@ -151,6 +152,7 @@ class PowerGridDomain(tbro.SupervisedDomain):
             reg=self.config.reg,
         )
         self._layers = {}
+        self._references = None
 
     def to_price(self, y: torch.Tensor) -> torch.Tensor:
         """Standardised prices -> $/MWh."""
@@ -254,11 +256,17 @@ class PowerGridDomain(tbro.SupervisedDomain):
 
     # ------------------------------------------------------------------------------------- run
     def extra_metrics(self, set_kind, model, splits, alpha) -> dict[str, float]:
-        """Idle-battery cost on the test split (a decision-free reference, $ per day)."""
+        """Test-split references in $ per day: idle batteries (no decision) and the
+        perfect-foresight dispatch (the best any predictor could do); computed once."""
         self._require_data()
         assert self.model is not None
-        y = self.to_price(splits.test[1].to(torch.float64))
-        return {"extra_idle_cost_usd": float(self.model.no_battery_cost(y).mean())}
+        if self._references is None:
+            y = self.to_price(splits.test[1].to(torch.float64))
+            self._references = {
+                "extra_idle_cost_usd": float(self.model.no_battery_cost(y).mean()),
+                "extra_oracle_cost_usd": float(self.model.perfect_foresight_cost(y.numpy()).mean()),
+            }
+        return dict(self._references)
 
     def report(
         self, run_dir: Path, results: pd.DataFrame, summary: pd.DataFrame, models: dict, splits: dict

@@ -17,46 +17,41 @@ if TYPE_CHECKING:
 METHOD_LABELS = {"eto": "ETO", "e2e": "NeuRO (0.8/0.2)", "e2e_gvm": "NeuRO-GVM"}
 
 
+COLUMNS = (
+    ("mse_usd2", "prediction MSE ($/MWh)^2", ".1f"),
+    ("task_loss_usd", "task loss ($/day)", ".1f"),
+    ("savings_usd", "savings vs idle ($/day)", ".1f"),
+    ("regret_usd", "regret vs oracle ($/day)", ".1f"),
+    ("coverage", "coverage", ".3f"),
+)
+
+
 def table6(results: pd.DataFrame, price_scale: float, task_scale: float) -> tuple[pd.DataFrame, str]:
     """Per (set, method, alpha): mean and std over seeds of prediction MSE (($/MWh)^2), task loss
-    ($/day: realised cost of the robust dispatch under the true prices), battery savings against
-    idle batteries ($/day) and empirical test coverage."""
+    ($/day: realised cost of the robust dispatch under the true prices), savings against idle
+    batteries and regret against perfect foresight ($/day), and empirical test coverage."""
     r = results.copy()
     r["mse_usd2"] = r["mse"] * price_scale**2
     r["task_loss_usd"] = r["task_loss"] * task_scale
     if "extra_idle_cost_usd" in r:
         r["savings_usd"] = r["extra_idle_cost_usd"] - r["task_loss_usd"]
-    metrics = [m for m in ("mse_usd2", "task_loss_usd", "savings_usd", "coverage") if m in r]
+    if "extra_oracle_cost_usd" in r:
+        r["regret_usd"] = r["task_loss_usd"] - r["extra_oracle_cost_usd"]
+    cols = [c for c in COLUMNS if c[0] in r]
     g = r.groupby(["set", "method", "alpha"], sort=False)
-    out = g[metrics].agg(["mean", "std"])
+    out = g[[c[0] for c in cols]].agg(["mean", "std"])
     out.columns = [f"{m}_{s}" for m, s in out.columns]
     out["seeds"] = g.size()
     out = out.reset_index()
-    head = [
-        "set",
-        "method",
-        "alpha",
-        "prediction MSE ($/MWh)^2",
-        "task loss ($/day)",
-        "savings vs idle ($/day)",
-        "coverage",
-        "seeds",
-    ]
+    head = ["set", "method", "alpha", *(c[1] for c in cols), "seeds"]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for _, row in out.iterrows():
-        cells = [str(row["set"]), METHOD_LABELS.get(row["method"], row["method"]), f"{row['alpha']:g}"]
-        for m, fmt in (
-            ("mse_usd2", ".1f"),
-            ("task_loss_usd", ".1f"),
-            ("savings_usd", ".1f"),
-            ("coverage", ".3f"),
-        ):
-            if f"{m}_mean" not in out:
-                cells.append("n/a")
-                continue
-            sd = row[f"{m}_std"]
+        cells = [str(row["set"]), METHOD_LABELS.get(row["method"], row["method"])]
+        cells.append(f"{row['alpha']:g}")
+        for key, _, fmt in cols:
+            sd = row[f"{key}_std"]
             sd = 0.0 if pd.isna(sd) else sd
-            cells.append(f"{row[f'{m}_mean']:{fmt}} ± {sd:{fmt}}")
+            cells.append(f"{row[f'{key}_mean']:{fmt}} ± {sd:{fmt}}")
         cells.append(str(int(row["seeds"])))
         lines.append("| " + " | ".join(cells) + " |")
     return out, "\n".join(lines)
@@ -129,7 +124,14 @@ def dispatch_plot(
     hours = np.arange(y.shape[1])
     ax_p.plot(hours, domain.to_price(y[0]).numpy(), "k", label="true price")
     ax_p.set_ylabel("$/MWh")
-    ax_imp.plot(hours, m.load_total, "k:", label="idle batteries (load)")
+    ax_imp.step(
+        np.append(hours, hours[-1] + 1),
+        np.append(m.load_total, m.load_total[-1]),
+        where="post",
+        color="k",
+        ls=":",
+        label="idle batteries (load)",
+    )
     for i, (method, model) in enumerate(models.items()):
         c, r = _calibrated_boxes(model, splits, alpha, x)
         res = domain.decide("box", (c, r), x)
@@ -144,7 +146,9 @@ def dispatch_plot(
             ax_soc.plot(
                 np.arange(soc.shape[1]), soc[b], color=color, alpha=0.8, label=label if b == 0 else None
             )
-        ax_imp.step(hours, p0, where="post", color=color, label=label)
+        ax_imp.step(
+            np.append(hours, hours[-1] + 1), np.append(p0, p0[-1]), where="post", color=color, label=label
+        )
     ax_soc.set_ylabel("battery energy (MWh)")
     ax_imp.set_ylabel("substation import (MW)")
     ax_imp.set_xlabel("hour")

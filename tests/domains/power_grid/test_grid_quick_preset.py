@@ -1,0 +1,34 @@
+"""End to end: ``tbro run power_grid --preset quick`` through the CLI (a few minutes)."""
+
+import math
+import os
+import subprocess
+import sys
+
+import pandas as pd
+import pytest
+
+EXPECTED = {"set", "method", "alpha", "mse_usd2_mean", "task_loss_usd_mean", "coverage_mean",
+            "savings_usd_mean", "regret_usd_mean", "seeds"}
+
+
+@pytest.mark.slow
+def test_quick_preset_end_to_end(tmp_path):
+    out = tmp_path / "run"
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    cmd = [sys.executable, "-c", "import sys; from tbro.cli import main; sys.exit(main())",
+           "run", "power_grid", "--preset", "quick", "--out", str(out), "--no-progress"]
+    proc = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert "prediction MSE" in proc.stdout  # the Table 6 markdown is printed
+    table = pd.read_csv(out / "table6.csv")
+    assert EXPECTED <= set(table.columns)
+    assert set(table["method"]) == {"eto", "e2e", "e2e_gvm"}
+    assert set(table["set"]) == {"box", "picnn"}
+    for col in ("mse_usd2_mean", "task_loss_usd_mean", "coverage_mean", "regret_usd_mean"):
+        assert table[col].map(math.isfinite).all(), col
+    assert (table["coverage_mean"].between(0, 1)).all()
+    assert (table["regret_usd_mean"] >= -1e-6).all()  # nothing beats perfect foresight
+    for name in ("table6.md", "table6.json", "summary.md", "results.csv", "price_band.png",
+                 "dispatch.png"):
+        assert (out / name).stat().st_size > 0, name
