@@ -130,7 +130,7 @@ class StorageLayers:
             prob.solve(solver=cp.CLARABEL)
             if u.value is None:
                 continue
-            active = np.abs(d[i]) > 1e-6
+            active = np.abs(d[i]) > 1e-4  # MW; ignores solver noise on idle hours
             near = (np.abs(u.value - self.price_lower) <= rtol * span) | (
                 np.abs(u.value - self.price_upper) <= rtol * span
             )
