@@ -77,13 +77,33 @@ class MultiONEnv(MiniGridEnv):
     """Multi-object navigation on procedurally generated grid houses.
 
     Actions: 0 FOUND, 1 forward (into a wall: no-op; objects are walk-through), 2 turn left,
-    3 turn right. Observation: ``rgbd`` (4, H, W) egocentric raycast image, ``goal`` (k,)
-    one-hot (S-MON) / multi-hot of remaining goals (U-MON), ``prev_action`` (4 at reset), and
-    for the oracle agents ``map`` (3 + k, S, S), a heading-up crop centred on the agent with
-    channels free / wall / explored / one per category (oracleegomap: masked by the fog of war;
-    oraclemap: unmasked, "explored" = inside the house).
-    ``info["privileged"]`` carries training-only labels; ``info["episode_metrics"]`` appears on
-    the last step of an episode.
+    3 turn right (90 degrees). FOUND succeeds when the current goal (S-MON) / any unfound goal
+    (U-MON) is within ``success_radius`` (geodesic BFS cells or Euclidean); a wrong FOUND ends
+    the episode; ``max_steps`` truncates it.
+
+    Observation (``spaces.Dict``):
+
+    * ``rgbd`` float32 (4, image_height, image_width): egocentric raycast RGB + depth / max_depth;
+    * ``goal`` float32 (k,): one-hot of the current goal's category (S-MON) / multi-hot of the
+      remaining goals' categories (U-MON);
+    * ``prev_action`` Discrete(5): the previous action, 4 at reset;
+    * ``map`` float32 (3 + k, crop_size, crop_size), oracle agents only: heading-up crop centred
+      on the agent (row 0 = ahead) with channels 0 free, 1 wall, 2 explored, 3 + c category c.
+      oracleegomap masks every channel by the accumulated fog of war (view cone ``fog_fov``,
+      radius ``fog_radius``, wall occlusion); for oraclemap "explored" = inside the house.
+
+    ``info["privileged"]`` (training-only labels, never observed): goal_positions (m, 2) int
+    (x, y), goal_categories (m,), found (m,) bool, current_goal (index of the current /
+    nearest-unfound goal, m when none is left), current_category (-1 when none), distance
+    (geodesic cells to it), seen (its cell has been revealed by the fog of war), direction
+    (12 bins of 30 degrees clockwise from the heading, bin 0 centred straight ahead),
+    distance_bin (floor of the Euclidean distance, clipped to n_distance_bins - 1), agent_pos,
+    agent_dir. On an episode's last step ``info["episode_metrics"]`` holds MultiON's metrics
+    (``metrics.episode_metrics``).
+
+    Reward: slack_reward (-0.01) + distance_reward_scale * (d_{t-1} - d_t) to the current /
+    nearest unfound goal + found_reward (3) per correct FOUND - wrong_found_penalty (0).
+    ``reset(options=...)`` can fix the layout, goals and start pose for scripted episodes.
     """
 
     metadata = {"render_modes": ["rgb_array", "human"], "render_fps": 8}
@@ -257,10 +277,13 @@ class MultiONEnv(MiniGridEnv):
             cats = rng.choice(self.num_categories, size=m, replace=False).astype(np.int64)
         n_obj = m + self.n_distractors
         if "goal_cells" in opts:
-            goal_cells = np.asarray(opts["goal_cells"], dtype=np.int64).reshape(m, 2)
-            for x, y in goal_cells:
-                if layout.walls[y, x]:
-                    raise ValueError(f"goal cell ({x}, {y}) is a wall")
+            goal_cells = np.asarray(opts["goal_cells"], dtype=np.int64)
+            if goal_cells.shape != (m, 2):
+                raise ValueError(f"goal_cells must have shape ({m}, 2), got {goal_cells.shape}")
+            if len({tuple(c) for c in goal_cells.tolist()}) != m:
+                raise ValueError("goal_cells must be distinct")
+            for x, y in goal_cells.tolist():
+                self._check_free_cell("goal_cells", layout, x, y)
             others = [c for c in map(tuple, free) if c not in set(map(tuple, goal_cells))]
             pick = rng.choice(len(others), size=self.n_distractors, replace=False)
             distractor_cells = np.array([others[i] for i in pick], dtype=np.int64).reshape(-1, 2)
@@ -285,8 +308,7 @@ class MultiONEnv(MiniGridEnv):
 
         if "agent_pos" in opts:
             ax, ay = (int(v) for v in opts["agent_pos"])
-            if layout.walls[ay, ax]:
-                raise ValueError(f"agent_pos ({ax}, {ay}) is a wall")
+            self._check_free_cell("agent_pos", layout, ax, ay)
         else:
             dmin = np.min(np.stack([f[free[:, 1], free[:, 0]] for f in self._goal_fields]), 0)
             occupied = np.zeros(len(free), dtype=bool)
@@ -340,6 +362,11 @@ class MultiONEnv(MiniGridEnv):
             raise ValueError(f"a goal is unreachable from the start cell {start}")
         self._reveal()
         self._target, self._ref_distance = self._current_target()
+
+    @staticmethod
+    def _check_free_cell(name: str, layout: Layout, x: int, y: int) -> None:
+        if not (0 <= x < layout.width and 0 <= y < layout.height) or layout.walls[y, x]:
+            raise ValueError(f"{name}: cell ({x}, {y}) is not a free cell of the layout")
 
     # ------------------------------------------------------------------ per-step helpers
     def _distance(self, i: int) -> float:
@@ -453,6 +480,7 @@ class MultiONEnv(MiniGridEnv):
             "goal_categories": self._goal_cats.copy(),
             "found": self._found.copy(),
             "current_goal": int(i),
+            "current_category": int(self._goal_cats[i]) if i < self.num_goals else -1,
             "distance": float(dist),
             "seen": seen,
             "direction": direction,
@@ -536,7 +564,8 @@ class MultiONEnv(MiniGridEnv):
             fog = self.agent == "oracleegomap"
         if fog and self._geo is not None:
             mask = np.kron(self.explored_mask(), np.ones((tile, tile), dtype=bool))
-            frame = np.where(mask[..., None], frame, (frame * 0.35).astype(np.uint8))
+            fogged = (frame * 0.4 + np.array([20, 20, 60])).astype(np.uint8)  # dim blue-grey
+            frame = np.where(mask[..., None], frame, fogged)
         return frame
 
     def render(self) -> np.ndarray | None:

@@ -243,3 +243,24 @@ def test_vector_env_same_step_autoreset_reports_metrics():
             assert "episode_metrics" in infos["final_info"]
     assert ended == 2
     envs.close()
+
+
+def test_gymnasium_env_checker_passes():
+    from gymnasium.utils.env_checker import check_env
+
+    for agent in ("nomap", "oracleegomap"):
+        check_env(gym.make("tbro/MultiON-v0", agent=agent).unwrapped, skip_render_check=True)
+
+
+def test_invalid_reset_options_raise():
+    env = corridor_env(m=2)
+    with pytest.raises(ValueError, match="goal_cells"):
+        env.reset(seed=0, options={"goal_cells": [(0, 0), (2, 1)]})  # a wall
+    with pytest.raises(ValueError, match="goal_cells"):
+        env.reset(seed=0, options={"goal_cells": [(2, 1), (2, 1)]})
+    with pytest.raises(ValueError, match="agent_pos"):
+        env.reset(seed=0, options={"agent_pos": (-1, 1)})
+    with pytest.raises(ValueError, match="layout"):
+        env.reset(seed=0, options={"layout": 3})
+    _, info = env.reset(seed=0, options={"goal_categories": [3, 1]})
+    assert info["privileged"]["current_category"] == 3
