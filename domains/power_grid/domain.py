@@ -88,14 +88,15 @@ class PowerGridDomain(tbro.SupervisedDomain):
             "batch_size": 32,
             "patience": 5,
         },
-        # paper scale: three years of data, five seeds
+        # paper scale: three years of hourly data (about 650 training days), three seeds;
+        # about 35-45 min on one core
         "full": {
-            "seeds": (0, 1, 2, 3, 4),
+            "seeds": (0, 1, 2),
             "sets": ("box", "picnn"),
             "methods": ("eto", "e2e", "e2e_gvm"),
             "n_days": 1095,
             "epochs": 40,
-            "e2e_epochs": 4,
+            "e2e_epochs": 3,
             "batch_size": 64,
             "patience": 6,
         },

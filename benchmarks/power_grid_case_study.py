@@ -1,0 +1,80 @@
+"""Power-grid case study at paper scale (the ``full`` preset): ETO vs NeuRO (weighted 0.8/0.2 and
+GVM) with box and PICNN price sets on the 7-node 3-phase LinDistFlow feeder.
+
+Resumable: every (seed, set, method) cell is appended to the run folder's ``results.csv`` as soon
+as it is done and skipped on a rerun (trained models are kept in ``models/``). After each
+(seed, set) group the table is refreshed in ``benchmarks/results/power_grid_case_study.{csv,json,md}``
+(``.csv`` holds the per-cell rows, the others the mean ± std table in physical units).
+
+    python benchmarks/power_grid_case_study.py [--preset full] [--set key=value ...]
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import shutil
+import time
+from pathlib import Path
+
+import pandas as pd
+import torch
+
+from domains.power_grid.domain import PowerGridDomain
+from domains.power_grid.report import table6
+from tbro.config import parse_value
+from tbro.io import atomic_write_csv, atomic_write_json, atomic_write_text
+
+RESULTS = Path(__file__).resolve().parent / "results"
+
+
+def publish(domain: PowerGridDomain, run_dir: Path, name: str, elapsed: float) -> None:
+    """Copy the per-cell rows and write the physical-units table beside them."""
+    rows = pd.read_csv(run_dir / "results.csv")
+    atomic_write_csv(RESULTS / f"{name}.csv", rows)
+    table, md = table6(rows, domain.price_scale, domain.config.task_scale)
+    atomic_write_json(
+        RESULTS / f"{name}.json",
+        {"config": dataclasses.asdict(domain.config), "elapsed_seconds": elapsed,
+         "table": table.to_dict("records")},
+    )
+    header = (f"# Power-grid case study ({len(rows)} cells, {elapsed / 60:.1f} min so far)\n\n"
+              "Task loss: realised cost of the robust dispatch under the true prices ($/day). "
+              "Prediction MSE: box midpoint (PICNN: mean head) vs truth.\n\n")
+    atomic_write_text(RESULTS / f"{name}.md", header + md + "\n")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--preset", default="full")
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
+    ap.add_argument("--name", default="power_grid_case_study")
+    args = ap.parse_args()
+    torch.set_num_threads(1)
+    overrides = {}
+    for item in args.set:
+        key, _, value = item.partition("=")
+        overrides[key] = parse_value(value)
+    base = PowerGridDomain.from_preset(args.preset, overrides)
+    run_dir = RESULTS / f"{args.name}_run"
+    RESULTS.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    for seed in base.config.seeds:
+        for kind in base.config.sets:
+            cfg = dataclasses.replace(base.config, seeds=(seed,), sets=(kind,))
+            domain = PowerGridDomain(cfg)
+            domain.run(run_dir, progress=False)
+            publish(domain, run_dir, args.name, time.perf_counter() - t0)
+            print(f"[{time.perf_counter() - t0:7.0f} s] seed {seed} {kind} done", flush=True)
+    # final pass over everything (all cells are done: loads models, writes tables and plots)
+    domain = PowerGridDomain(base.config)
+    domain.run(run_dir, progress=False)
+    publish(domain, run_dir, args.name, time.perf_counter() - t0)
+    for plot in ("price_band.png", "dispatch.png"):
+        if (run_dir / plot).exists():
+            shutil.copyfile(run_dir / plot, RESULTS / f"{args.name}_{plot}")
+    print((RESULTS / f"{args.name}.md").read_text())
+
+
+if __name__ == "__main__":
+    main()
