@@ -107,6 +107,8 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     parser.add_argument("--num-envs", type=int, default=8)
     parser.add_argument("--out", type=Path, default=RESULTS)
     parser.add_argument("--skip-async", action="store_true")
+    parser.add_argument("--strip", type=Path, default=RESULTS.with_suffix(".png"),
+                        help="also write a PNG strip of one benchmarked episode (\"\" to skip)")
     args = parser.parse_args(argv)
 
     rows: list[dict[str, Any]] = []
@@ -167,6 +169,13 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
                      "minigrid": minigrid.__version__},
         "rows": rows,
     }
+    if str(args.strip):
+        from domains.navigation.env import save_episode_strip
+
+        env = gym.make(ENV_ID, agent="oracleegomap", m=3, n_distractors=2)
+        save_episode_strip(env, args.strip, seed=8, max_frames=8, every=4, tile_size=10)
+        result["episode_strip"] = str(args.strip)
+        print(f"wrote {args.strip}")
     args.out.parent.mkdir(parents=True, exist_ok=True)
     tmp = args.out.with_suffix(".json.tmp")
     tmp.write_text(json.dumps(result, indent=2) + "\n")

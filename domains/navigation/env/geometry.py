@@ -189,6 +189,10 @@ class LayoutGeometry:
         """Flat index of cell (x, y) in the padded arrays."""
         return (y + self.pad) * self.padded_width + (x + self.pad)
 
+    def cell_index(self, x: int, y: int) -> int:
+        """Row of free cell (x, y) in ``free_cells`` and the per-cell tables (-1 for walls)."""
+        return int(self._cell_index[y, x])
+
     def flat_offsets(self, offsets: np.ndarray) -> np.ndarray:
         """Convert (..., 2) (dx, dy) offsets to flat offsets in the padded arrays."""
         return offsets[..., 1] * self.padded_width + offsets[..., 0]

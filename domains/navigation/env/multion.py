@@ -435,8 +435,9 @@ class MultiONEnv(MiniGridEnv):
     def gen_obs(self) -> dict[str, Any]:
         x, y = self.agent_pos
         h = self.agent_dir
+        c = self._geo.cell_index(x, y)
         rgbd = self.camera.render(
-            self._wall_depth[y, x, h], self._wall_pixels[y, x, h], (x, y), h,
+            self._wall_depth[c, h], self._wall_pixels[c, h], (x, y), h,
             self._object_cells, self._object_rgb,
         )
         goal = np.zeros(self.num_categories, dtype=np.float32)

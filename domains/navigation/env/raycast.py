@@ -56,9 +56,9 @@ class Camera:
         return (self.width, self.height, self.hfov_deg)
 
     def wall_table(self, geo: LayoutGeometry) -> tuple[np.ndarray, np.ndarray]:
-        """Per free cell and heading: (H, W, 4, ncols) perpendicular wall depth and
-        (H, W, 4, 4, 1, ncols) wall pixel values (shaded RGB, normalised depth) of each column;
-        cached on the geometry object."""
+        """Per free cell (indexed as ``geo.free_cells``) and heading: (N, 4, ncols) perpendicular
+        wall depth and (N, 4, 4, 1, ncols) wall pixel values (shaded RGB, normalised depth) of
+        each column; cached on the geometry object."""
         cached = geo._rays.get(self.key)
         if cached is not None:
             return cached
@@ -101,13 +101,11 @@ class Camera:
             sdx[go_x & ~hit] += ddx[go_x & ~hit]
             sdy[go_y & ~hit] += ddy[go_y & ~hit]
             active &= ~hit
-        table_depth = np.full((gh, gw, 4, self.width), np.inf, dtype=np.float32)
-        table_depth[cells[:, 1], cells[:, 0]] = depth.reshape(n, 4, self.width)
-        pixels = np.zeros((gh, gw, 4, 4, 1, self.width), dtype=np.float32)
-        d = depth.reshape(n, 4, self.width)
-        rgb = WALL_RGB[side.reshape(n, 4, self.width)] * self._shade(d)[..., None]  # (n,4,W,3)
-        pixels[cells[:, 1], cells[:, 0], :, :3, 0, :] = np.moveaxis(rgb, -1, -2)
-        pixels[cells[:, 1], cells[:, 0], :, 3, 0, :] = self._norm(d)
+        table_depth = depth.reshape(n, 4, self.width).astype(np.float32)
+        rgb = WALL_RGB[side.reshape(n, 4, self.width)] * self._shade(table_depth)[..., None]
+        pixels = np.empty((n, 4, 4, 1, self.width), dtype=np.float32)
+        pixels[:, :, :3, 0, :] = np.moveaxis(rgb, -1, -2)
+        pixels[:, :, 3, 0, :] = self._norm(table_depth)
         table_depth.setflags(write=False)
         pixels.setflags(write=False)
         geo._rays[self.key] = (table_depth, pixels)
