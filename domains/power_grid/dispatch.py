@@ -149,7 +149,11 @@ class DispatchModel:
             loads = cp.Parameter((T, n3), name="p_load", value=self.p_load)
             w = self.lin.w0 - (self.lin.R @ loads.T) - (self.q_load @ self.lin.X.T).T + self.G @ net
             cons += [w >= self.w_lo, w <= self.w_hi]
-            p0 = sb * (cp.sum(loads, axis=1) - 3 * cp.sum(net, axis=0))
+            # the total load enters through a variable pinned to it, so that price x load is
+            # parameter x variable (DPP) rather than a product of two parameters
+            load_total = cp.Variable(T, name="load_total")
+            cons.append(load_total == sb * cp.sum(loads, axis=1))
+            p0 = load_total - 3 * sb * cp.sum(net, axis=0)
             n_rows = 2 * w.size
         else:
             if prune:

@@ -149,3 +149,20 @@ def test_dispatch_model_rejects_bad_input():
         DispatchModel(f, reg=-1.0)
     with pytest.raises(ValueError, match="batteries"):
         DispatchModel(dataclasses.replace(f, batteries=()))
+
+
+def test_loads_as_parameter_matches_constant_loads():
+    f = dataclasses.replace(default_feeder(), v_min=0.962)
+    m = DispatchModel(f, price_mean=MU, price_scale=SIGMA)
+    const = m.build()
+    param = m.build(loads_as_parameter=True)
+    assert param.problem.is_dpp() and param.loads is not None
+    u = _price_pattern()
+    for dp in (const, param):
+        dp.price.value = u
+        dp.problem.solve(solver=cp.CLARABEL)
+    assert np.isclose(const.problem.value, param.problem.value, rtol=1e-6)
+    # heavier loads cost more and are a real parameter of the problem
+    param.loads.value = 1.1 * m.p_load
+    param.problem.solve(solver=cp.CLARABEL)
+    assert param.problem.value > const.problem.value
