@@ -1,0 +1,102 @@
+"""StorageDomain end to end (quick preset on a reduced protocol), config errors, determinism."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+import torch
+
+import tbro
+from domains.power_grid.storage.domain import StorageConfig, StorageDomain
+
+REPO = Path(__file__).resolve().parents[3]
+DATA = REPO / ".." / "shared" / "data" / "pjm" / "storage_data.csv"
+needs_data = pytest.mark.skipif(
+    not DATA.is_file(),
+    reason=f"PJM data not found at {DATA.resolve()} (shared/data/pjm/storage_data.csv)",
+)
+# The quick preset on fewer days so that the test stays fast; everything else is the preset.
+SMALL = {"n_train": 300, "n_val": 60, "n_cal": 100, "test_frac": 0.05, "epochs": 10,
+         "bound_check_days": 10, "data_path": str(DATA)}
+
+
+def test_registered_and_config_errors() -> None:
+    assert tbro.get_domain("storage") is StorageDomain
+    with pytest.raises(KeyError, match="n_trian"):
+        StorageDomain.from_preset("quick", {"n_trian": 5})
+    with pytest.raises(ValueError, match="sets"):
+        StorageConfig(sets=("box", "sphere"))
+    with pytest.raises(ValueError, match="alphas"):
+        StorageConfig(alphas=(0.0,))
+    with pytest.raises(ValueError, match="price_lower"):
+        StorageConfig(price_lower=10.0, price_upper=5.0)
+    with pytest.raises(ValueError, match="preset"):
+        StorageDomain.from_preset("huge")
+    full = StorageDomain.from_preset("full").config
+    assert full.seeds == tuple(range(10)) and full.alphas == (0.01, 0.05, 0.1, 0.2)
+    assert full.n_train == 1400 and full.n_cal == 351 and set(full.sets) == {
+        "box", "ellipsoid", "picnn"}
+
+
+def test_missing_data_is_a_clear_error(tmp_path: Path) -> None:
+    dom = StorageDomain(StorageConfig(data_path=str(tmp_path / "absent.csv")))
+    with pytest.raises(FileNotFoundError, match="data_path"):
+        dom.data(0)
+    with pytest.raises(RuntimeError, match="data"):
+        dom.to_prices(torch.zeros(1, 24, dtype=torch.float64))
+
+
+@needs_data
+def test_domain_splits_and_price_round_trip() -> None:
+    dom = StorageDomain(StorageConfig(data_path=str(DATA)))
+    sp = dom.data(2)
+    assert [len(s[0]) for s in (sp.train, sp.val, sp.cal, sp.test)] == [1190, 210, 351, 438]
+    assert sp.train[0].shape[1] == 101 and sp.train[1].shape[1] == 24
+    raw = dom.raw_data()
+    np.testing.assert_allclose(dom.to_prices(sp.test[1]).numpy(), raw.Y[-438:], rtol=1e-10)
+    # Standardised with training statistics: the training targets are centred, test ones not.
+    assert float(sp.train[1].mean(0).abs().max()) < 1e-10
+    assert float(sp.test[1].mean()) < -0.2  # the shift: test prices are lower
+
+
+@needs_data
+def test_quick_preset_end_to_end(tmp_path: Path) -> None:
+    torch.set_num_threads(1)
+    dom = StorageDomain.from_preset("quick", {**SMALL, "sets": ["box", "picnn"]})
+    out = dom.run(tmp_path, progress=False)
+    res = pd.read_csv(tmp_path / "results.csv")
+    assert len(res) == 4 and set(res["method"]) == {"eto", "e2e"}
+    assert set(res["set"]) == {"box", "picnn"} and (res["alpha"] == 0.1).all()
+    assert (res["failed"] == 0).all()
+    assert res["coverage"].between(0, 1).all() and np.isfinite(res["q"]).all()
+    # Perfect foresight is the per-day optimum: no dispatch can beat it on average.
+    assert (res["task_loss"] >= res["extra_perfect_foresight"] - 1e-6).all()
+    assert (res["extra_perfect_foresight"] < 0).all()
+    assert res["extra_bound_hit_frac"].between(0, 1).all()
+    assert (res.loc[res["set"] == "box", "extra_bound_hit_frac"] == 0).all()
+    for name in ("summary.md", "storage_summary.md", "storage_summary.csv",
+                 "task_loss_vs_alpha.png"):
+        assert (tmp_path / name).stat().st_size > 0
+    assert "picnn" in (tmp_path / "storage_summary.md").read_text()
+    assert len(out["summary"]) == 4
+    # A rerun finds every cell done and changes nothing.
+    dom.run(tmp_path, progress=False)
+    again = pd.read_csv(tmp_path / "results.csv")
+    pd.testing.assert_frame_equal(res, again)
+
+
+@needs_data
+def test_same_seed_same_numbers(tmp_path: Path) -> None:
+    torch.set_num_threads(1)
+    cfg = {**SMALL, "sets": ["box"], "methods": ["eto"], "epochs": 5}
+    rows = []
+    for sub in ("a", "b"):
+        StorageDomain.from_preset("quick", cfg).run(tmp_path / sub, progress=False)
+        rows.append(pd.read_csv(tmp_path / sub / "results.csv"))
+    for col in ("task_loss", "coverage", "mse", "q"):
+        assert rows[0][col].iloc[0] == rows[1][col].iloc[0]
+    assert math.isfinite(rows[0]["task_loss"].iloc[0])
