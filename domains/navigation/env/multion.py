@@ -139,6 +139,19 @@ class MultiONEnv(MiniGridEnv):
         render_mode: str | None = None,
         tile_size: int = 16,
     ) -> None:
+        """Validate the configuration (ValueError naming the argument) and build the spaces.
+
+        task "smon" | "umon"; m goals in {1, 2, 3} drawn without replacement from k <= 12
+        categories; agent "nomap" | "oraclemap" | "oracleegomap" (whether and how ``map`` is
+        observed); split "train" | "val" | "test" | "test_family" picks the layout set
+        (``layouts.layout_split``): train has n_layouts or else n_train_layouts (20) layouts, the
+        others n_layouts or 50 and exclude the first n_train_layouts training layouts; size is
+        the house side in cells; ``layouts`` overrides the split with explicit Layout objects.
+        success_radius R in cells under radius_metric; crop_size odd map side; n_distractors
+        extra objects of non-goal categories; image_width / image_height / hfov / max_depth
+        the camera; fog_fov (default hfov) / fog_radius the fog-of-war view cone;
+        min_start_distance the least start-to-goal geodesic (default floor(R) + 1).
+        """
         self.task = _require_choice("task", task, TASKS)
         self.agent = _require_choice("agent", agent, AGENTS)
         self.split = _require_choice("split", split, SPLITS)
