@@ -264,3 +264,50 @@ def test_invalid_reset_options_raise():
         env.reset(seed=0, options={"layout": 3})
     _, info = env.reset(seed=0, options={"goal_categories": [3, 1]})
     assert info["privileged"]["current_category"] == 3
+
+
+def oracle_action(env, field):
+    """Greedy shortest-path policy on a goal's BFS field: FOUND within R, else step downhill."""
+    x, y = env.agent_pos
+    if field[y, x] <= env.success_radius:
+        return FOUND
+    h = env.agent_dir
+    for turn, action in ((0, FWD), (1, RIGHT), (3, LEFT), (2, RIGHT)):
+        dx, dy = [(1, 0), (0, 1), (-1, 0), (0, -1)][(h + turn) % 4]
+        if field[y + dy, x + dx] < field[y, x]:
+            return action
+    raise AssertionError("no downhill neighbour")
+
+
+@pytest.mark.parametrize("split", ["train", "val", "test", "test_family"])
+@pytest.mark.parametrize("task", ["smon", "umon"])
+def test_oracle_policy_succeeds_and_metrics_are_consistent(split, task):
+    from domains.navigation.env import bfs_distance_field
+
+    env = MultiONEnv(task=task, m=3, split=split, n_layouts=5, max_steps=400)
+    for seed in range(4):
+        _, info = env.reset(seed=seed)
+        walls = env.layouts[env.layout_index].walls
+        p = info["privileged"]
+        goals = p["goal_positions"]
+        assert len({tuple(g) for g in goals.tolist()}) == 3
+        assert not walls[goals[:, 1], goals[:, 0]].any()
+        fields = [bfs_distance_field(walls, tuple(g)) for g in goals.tolist()]
+        x, y = env.agent_pos
+        assert min(f[y, x] for f in fields) >= env.min_start_distance
+        forwards = 0
+        while True:
+            p = info["privileged"]
+            assert p["distance"] == fields[p["current_goal"]][env.agent_pos[1], env.agent_pos[0]]
+            a = oracle_action(env, fields[p["current_goal"]])
+            before = env.agent_pos
+            _, _, terminated, truncated, info = env.step(a)
+            forwards += int(env.agent_pos != before)
+            if terminated or truncated:
+                break
+        m = info["episode_metrics"]
+        assert m["success"] == 1.0 and not truncated
+        assert m["length"] == forwards
+        rec = env.episode_record()
+        assert m["spl"] == pytest.approx(rec.geodesic_total / max(rec.geodesic_total, forwards))
+        assert m["spl"] > 0.7
