@@ -30,7 +30,7 @@ class NonAffineUncertaintyError(ValueError):
 def substitute(expr: Expression, mapping: dict[int, Expression]) -> Expression:
     """Rebuild ``expr`` with the leaves whose ids are in ``mapping`` replaced."""
     if isinstance(expr, Leaf):
-        return mapping.get(expr.id, expr)
+        return mapping.get(getattr(expr, "id", None), expr)
     if not any(_contains_ids(a, mapping) for a in expr.args):
         return expr
     return expr.copy([substitute(a, mapping) for a in expr.args])
@@ -155,7 +155,7 @@ def robust_counterpart(problem: cp.Problem, uncertain: cp.Parameter,
     count = 0
     minimize = isinstance(problem.objective, cp.Minimize)
     sign = 1.0 if minimize else -1.0
-    obj_terms, extra = [], []
+    obj_terms, extra, zs = [], [], []
     for term in split_terms(problem.objective.expr):
         if not _contains(term, uncertain):
             obj_terms.append(term)
@@ -164,8 +164,12 @@ def robust_counterpart(problem: cp.Problem, uncertain: cp.Parameter,
         if term.size != 1:
             raise NonAffineUncertaintyError(f"objective term '{term}' is not scalar")
         z, base = linear_coefficient(term, uncertain)
-        h, cons = uset.support(sign * z)
-        obj_terms += [base, sign * h]
+        obj_terms.append(base)
+        zs.append(z)
+    if zs:
+        # one worst case for the whole objective: h(Σ z_j), not Σ h(z_j)
+        h, cons = uset.support(sign * _sum(zs))
+        obj_terms.append(sign * h)
         extra += cons
         count += 1
     objective_expr = cp.sum(cp.hstack([cp.reshape(t, (1,), order="F") for t in obj_terms]))
@@ -191,7 +195,7 @@ def robust_counterpart(problem: cp.Problem, uncertain: cp.Parameter,
         flat_terms = [cp.reshape(t, (t.size,), order="F") if t.size > 1 else t for t in terms]
         m = max(t.size for t in terms)
         for i in range(m):
-            row = []
+            row, zs = [], []
             for ft in flat_terms:
                 ti = ft[i] if ft.size > 1 else ft
                 if not _contains(ti, uncertain):
@@ -199,8 +203,11 @@ def robust_counterpart(problem: cp.Problem, uncertain: cp.Parameter,
                     continue
                 _check_affine_occurrence(ti, uncertain, f"constraint '{c}'")
                 z, base = linear_coefficient(ti, uncertain)
-                h, cons = uset.support(z)
-                row += [base, h]
+                row.append(base)
+                zs.append(z)
+            if zs:
+                h, cons = uset.support(_sum(zs))
+                row.append(h)
                 extra += cons
                 count += 1
             constraints.append(cp.sum(cp.hstack([cp.reshape(r, (1,), order="F")
@@ -213,6 +220,13 @@ def robust_counterpart(problem: cp.Problem, uncertain: cp.Parameter,
     if not robust.is_dpp():
         notes.append("the counterpart is not DPP: it can be solved but not used as a layer")
     return RobustProblem(problem, uncertain, uset, robust, count, notes)
+
+
+def _sum(exprs: list[Expression]) -> Expression:
+    out = exprs[0]
+    for e in exprs[1:]:
+        out = out + e
+    return out
 
 
 def _contains_expr_tree(c: cp.Constraint, u: cp.Parameter) -> bool:

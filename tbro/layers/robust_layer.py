@@ -82,9 +82,9 @@ class RobustLayer(nn.Module):
         else:
             epi = cp.Problem(cp.Maximize(self._tau), [*problem.constraints, f >= self._tau])
         self.solver_args = {**DEFAULT_SOLVER_ARGS, **(solver_args or {})}
-        backend_cls = BACKENDS[backend] if isinstance(backend, str) else backend
         if isinstance(backend, str) and backend not in BACKENDS:
             raise ValueError(f"backend must be one of {sorted(BACKENDS)}, got {backend!r}")
+        backend_cls = BACKENDS[backend] if isinstance(backend, str) else backend
         self.backend = backend_cls(epi, params, [*self.variables_, self._tau], self.solver_args)
         self.last_failures: list[str] = []
 

@@ -146,7 +146,7 @@ class ETOTrainer(_Trainer):
             loss.backward()
             torch.nn.utils.clip_grad_norm_(model.parameters(), self.config.grad_clip)
             opt.step()
-            total += float(loss) * len(idx)
+            total += float(loss.detach()) * len(idx)
             count += len(idx)
         return {"loss": total / max(count, 1)}
 
@@ -194,9 +194,9 @@ class E2ETrainer(_Trainer):
             self.aggregator.backward([pred, task], params_list)
             torch.nn.utils.clip_grad_norm_(params_list, cfg.grad_clip)
             opt.step()
-            sums["loss"] += float(cfg.w_pred * pred + cfg.w_task * task)
-            sums["pred"] += float(pred)
-            sums["task"] += float(task)
+            sums["loss"] += float((cfg.w_pred * pred + cfg.w_task * task).detach())
+            sums["pred"] += float(pred.detach())
+            sums["task"] += float(task.detach())
             sums["failed"] += float((~ok).sum())
             nb += 1
         out = {k: (v / max(nb, 1) if k in ("loss", "pred", "task") else v) for k, v in sums.items()}
