@@ -212,3 +212,39 @@ def test_privileged_direction_distance_and_seen(offset, bins, seen):
     assert p["distance_bin"] == int(math.hypot(*offset))
     assert p["seen"] == seen
     assert p["distance"] == abs(offset[0]) + abs(offset[1])  # open room: Manhattan
+
+
+def test_raycast_wall_depth_matches_brute_force_ray_march():
+    lay = generate_layout(5, "bsp", 17)
+    env = MultiONEnv(layouts=[lay])
+    env.reset(seed=0)
+    cam = env.camera
+    depth, _ = cam.wall_table(env._geo)
+    rng = np.random.default_rng(0)
+    cells = env._geo.free_cells
+    ts = np.arange(1, 20_001) * 1e-3  # march 20 cells along the ray in 0.001 steps
+    for i in rng.choice(len(cells), size=12, replace=False):
+        x, y = cells[i]
+        for h in range(4):
+            for col in (0, 7, 16, 31):
+                slope = cam.column_slope[col]
+                dx = FORWARD[h, 0] + RIGHT[h, 0] * slope
+                dy = FORWARD[h, 1] + RIGHT[h, 1] * slope
+                px = np.floor(x + 0.5 + ts * dx).astype(int).clip(0, 16)
+                py = np.floor(y + 0.5 + ts * dy).astype(int).clip(0, 16)
+                first = ts[np.argmax(lay.walls[py, px])]  # forward component of dir is 1
+                assert depth[i, h, col] == pytest.approx(first, abs=2e-3), (x, y, h, col)
+
+
+def test_wall_slice_height_is_inverse_to_depth():
+    env = MultiONEnv(layouts=[OPEN], m=1, k=4, min_start_distance=0)
+    heights = {}
+    for x in (8, 5, 2):  # wall face at x = 10: 1.5, 4.5 and 7.5 cells ahead
+        obs, _ = env.reset(seed=0, options={"agent_pos": (x, 5), "agent_dir": 0,
+                                            "goal_cells": [(1, 1)]})
+        d = 9.5 - x
+        col = obs["rgbd"][3, :, 16]
+        heights[d] = int(np.sum(np.isclose(col, d / 10, atol=1e-6)))
+    for d, rows in heights.items():
+        assert abs(rows - env.camera.focal / d) <= 2, (d, rows)  # pinhole: height = f / depth
+    assert heights[1.5] > heights[4.5] > heights[7.5] >= 1
