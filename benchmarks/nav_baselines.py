@@ -6,6 +6,12 @@ is appended to ``benchmarks/results/nav_baselines.csv`` as soon as it finishes a
 rerun, so the sweep is resumable; ``nav_baselines.md`` (mean ± std over seeds) is rewritten after
 every cell. Same seed → same numbers.
 
+Fixed setup (the defaults below): 65,536 frames per cell (64 PPO updates of 8 envs x 128 steps,
+4 epochs x 2 minibatches, GRU 128), 11x11-cell houses (20 training layouts), m = 2 of k = 8
+objects, 200-step limit, 100 evaluation episodes per split. Because the budget is only 64 updates
+(MultiON trains for ~300k), the learning rate is 1e-3 without linear decay instead of MultiON's
+2.5e-4 decayed to 0: at 2.5e-4 the return did not move within 32 updates in a probe.
+
     python benchmarks/nav_baselines.py                 # the full table (about 1 h of one core)
     python benchmarks/nav_baselines.py --table-only    # print the table from the CSV
 """
@@ -89,10 +95,32 @@ def table(rows: list[dict[str, str]]) -> str:
     return "\n".join(lines)
 
 
+def setup(args: argparse.Namespace) -> str:
+    return (
+        f"MultiON baselines: {args.frames:,} frames per cell, {args.num_envs} envs x "
+        f"{args.rollout_len} steps, lr {args.lr:g}"
+        f"{' constant' if args.constant_lr else ' linearly decayed'}, GRU {args.hidden}, "
+        f"{args.size}x{args.size} houses ({args.n_train_layouts} train layouts), m={args.m}, "
+        f"k={args.k}, max_steps {args.max_steps}, {args.eval_episodes} eval episodes per split "
+        "(sampled actions). Cells: mean ± std over seeds of the per-seed means."
+    )
+
+
 def run_cell(agent: str, task: str, seed: int, args: argparse.Namespace) -> tuple[list, list]:
-    env_args = dict(m=args.m, k=args.k, max_steps=args.max_steps, crop_size=args.crop_size)
+    env_args = dict(
+        m=args.m,
+        k=args.k,
+        max_steps=args.max_steps,
+        crop_size=args.crop_size,
+        env_kwargs={"size": args.size, "n_train_layouts": args.n_train_layouts},
+    )
     make_train = make_env_factory(agent, task, split="train", **env_args)
-    ppo = PPOConfig(num_envs=args.num_envs, rollout_len=args.rollout_len)
+    ppo = PPOConfig(
+        num_envs=args.num_envs,
+        rollout_len=args.rollout_len,
+        lr=args.lr,
+        linear_decay=not args.constant_lr,
+    )
     t0 = time.perf_counter()
     policy, rows = train_seed(
         agent, make_train, PolicyConfig(hidden=args.hidden), ppo, args.frames, seed
@@ -118,6 +146,8 @@ def run_cell(agent: str, task: str, seed: int, args: argparse.Namespace) -> tupl
                 "split": split,
                 "frames": rows[-1]["frames"],
                 "max_steps": args.max_steps,
+                "size": args.size,
+                "lr": args.lr,
                 "eval_episodes": int(s["episodes"]),
                 **{
                     f"{m}_{st}": s[f"{m}_{st}"]
@@ -146,7 +176,16 @@ def main() -> None:
     p.add_argument("--frames", type=int, default=65_536)
     p.add_argument("--m", type=int, default=2)
     p.add_argument("--k", type=int, default=8)
-    p.add_argument("--max-steps", type=int, default=250)
+    p.add_argument("--max-steps", type=int, default=200)
+    p.add_argument("--size", type=int, default=11, help="house size in cells (env default 17)")
+    p.add_argument("--n-train-layouts", type=int, default=20)
+    p.add_argument("--lr", type=float, default=1e-3)
+    p.add_argument(
+        "--constant-lr",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="no linear lr / clip decay (the budget is only 64 updates)",
+    )
     p.add_argument("--crop-size", type=int, default=15)
     p.add_argument("--hidden", type=int, default=128)
     p.add_argument("--num-envs", type=int, default=8)
@@ -160,7 +199,7 @@ def main() -> None:
     md = out.with_suffix(".md")
     curves = out.with_name(out.stem + "_curves.csv")
     if args.table_only:
-        print(table(read_rows(out)))
+        print(setup(args) + "\n\n" + table(read_rows(out)))
         return
     from tbro.io import atomic_write_text
 
@@ -174,7 +213,7 @@ def main() -> None:
                 rows, curve = run_cell(agent, task, seed, args)
                 append_rows(curves, curve)
                 append_rows(out, rows)
-                atomic_write_text(md, table(read_rows(out)) + "\n")
+                atomic_write_text(md, setup(args) + "\n\n" + table(read_rows(out)) + "\n")
                 r = rows[0]
                 print(
                     f"{agent:17s} {task} seed {seed}: test success {r['success_mean']:.3f} "
