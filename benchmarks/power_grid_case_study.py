@@ -7,6 +7,7 @@ as it is done and skipped on a rerun (trained models are kept in ``models/``). A
 (``.csv`` holds the per-cell rows, the others the mean ± std table in physical units).
 
     python benchmarks/power_grid_case_study.py [--preset full] [--set key=value ...]
+    python benchmarks/power_grid_case_study.py --timing     # layer solve times only
 """
 
 from __future__ import annotations
@@ -44,13 +45,63 @@ def publish(domain: PowerGridDomain, run_dir: Path, name: str, elapsed: float) -
     atomic_write_text(RESULTS / f"{name}.md", header + md + "\n")
 
 
+def layer_timing(name: str = "power_grid_layer_timing", repeats: int = 3) -> dict:
+    """Forward and forward+backward time of the robust dispatch layers (box, PICNN) per batch
+    size, plus the problem size; written to ``benchmarks/results/{name}.{json,md}``."""
+    domain = PowerGridDomain.from_preset("quick")
+    splits = domain.data(0)
+    x, y = splits.test
+    out: dict = {"rows": []}
+    for kind in ("box", "picnn"):
+        layer, _ = domain.layer(kind)
+        prob = layer.problem
+        torch.manual_seed(0)
+        pred = domain.make_predictor(kind)
+        for batch in (1, 8, 32):
+            xb, yb = x[:batch], y[:batch]
+            fwd, both = [], []
+            for _ in range(repeats):
+                with torch.no_grad():
+                    params = pred.set_params(xb, 1.0)
+                    t = time.perf_counter()
+                    domain.decide(kind, params, xb)
+                    fwd.append(time.perf_counter() - t)
+                params = pred.set_params(xb, 1.0)
+                t = time.perf_counter()
+                res = domain.decide(kind, params, xb)
+                domain.task_loss(yb, res, xb).sum().backward()
+                both.append(time.perf_counter() - t)
+            out["rows"].append({
+                "set": kind, "batch": batch, "forward_s": min(fwd), "forward_backward_s": min(both),
+                "per_problem_forward_backward_s": min(both) / batch,
+                "variables": prob.size_metrics.num_scalar_variables,
+                "leq_rows": prob.size_metrics.num_scalar_leq_constr,
+                "eq_rows": prob.size_metrics.num_scalar_eq_constr,
+            })
+    df = pd.DataFrame(out["rows"])
+    atomic_write_json(RESULTS / f"{name}.json", out)
+    md = ["| set | batch | forward (s) | forward+backward (s) | per problem (s) | vars | <= rows |"
+          " = rows |", "|---|---|---|---|---|---|---|---|"]
+    for _, r in df.iterrows():
+        md.append(f"| {r['set']} | {r['batch']} | {r['forward_s']:.3f} | "
+                  f"{r['forward_backward_s']:.3f} | {r['per_problem_forward_backward_s']:.3f} | "
+                  f"{r['variables']} | {r['leq_rows']} | {r['eq_rows']} |")
+    atomic_write_text(RESULTS / f"{name}.md", "\n".join(md) + "\n")
+    print("\n".join(md))
+    return out
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--preset", default="full")
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
     ap.add_argument("--name", default="power_grid_case_study")
+    ap.add_argument("--timing", action="store_true", help="only time the robust layers")
     args = ap.parse_args()
     torch.set_num_threads(1)
+    if args.timing:
+        layer_timing()
+        return
     overrides = {}
     for item in args.set:
         key, _, value = item.partition("=")
