@@ -11,6 +11,7 @@ from __future__ import annotations
 import abc
 from collections.abc import Sequence
 
+import numpy as np
 import torch
 
 
@@ -69,21 +70,36 @@ def min_norm_weights(grads: torch.Tensor, max_iter: int = 250, tol: float = 1e-1
         a = 0.5 if denom <= 1e-30 else float(((g2 - g1) @ g2) / denom)
         a = min(max(a, 0.0), 1.0)
         return torch.tensor([a, 1.0 - a], dtype=torch.float64)
-    gram = G @ G.T
-    a = torch.full((k,), 1.0 / k, dtype=torch.float64)
-    for _ in range(max_iter):
-        t = int(torch.argmin(gram @ a))
-        # line search between v = Gᵀa and g_t: min_γ ‖(1−γ)v + γ g_t‖²
+    gram = (G @ G.T).numpy()
+    a = np.full(k, 1.0 / k)
+    for _ in range(max_iter):  # Frank–Wolfe with exact line search (Sener & Koltun 2018)
+        t = int(np.argmin(gram @ a))
         vv, vt, tt = float(a @ gram @ a), float(a @ gram[:, t]), float(gram[t, t])
         denom = vv - 2 * vt + tt
         gamma = 1.0 if denom <= 1e-30 else min(max((vv - vt) / denom, 0.0), 1.0)
         new = (1 - gamma) * a
         new[t] += gamma
-        if float((new - a).abs().sum()) < tol:
-            a = new
+        done = float(np.abs(new - a).sum()) < tol
+        a = new
+        if done:
+            break
+    # polish: projected gradient on the simplex (FW converges sublinearly near the optimum)
+    step = 1.0 / max(float(np.linalg.eigvalsh(gram)[-1]), 1e-30)
+    for _ in range(20 * max_iter):
+        new = _project_simplex(a - step * (gram @ a))
+        if float(np.abs(new - a).max()) < 1e-15:
             break
         a = new
-    return a
+    return torch.from_numpy(a)
+
+
+def _project_simplex(v: np.ndarray) -> np.ndarray:
+    """Euclidean projection onto the probability simplex (Duchi et al. 2008)."""
+    u = np.sort(v)[::-1]
+    css = np.cumsum(u)
+    rho = np.nonzero(u * np.arange(1, len(v) + 1) > (css - 1))[0][-1]
+    theta = (css[rho] - 1) / (rho + 1.0)
+    return np.maximum(v - theta, 0.0)
 
 
 class GVM(Aggregator):

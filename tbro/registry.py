@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import importlib
 import importlib.util
+import sys
 from importlib.metadata import entry_points
 from pathlib import Path
 
@@ -35,8 +36,10 @@ def _load_target(target: str) -> type[Domain]:
         if not path.exists():
             raise ValueError(f"domain file {mod_name!r} does not exist")
         spec = importlib.util.spec_from_file_location(path.stem, path)
+        if spec is None or spec.loader is None:
+            raise ValueError(f"cannot import domain file {mod_name!r}")
         module = importlib.util.module_from_spec(spec)
-        assert spec.loader is not None
+        sys.modules[spec.name] = module  # dataclasses look their module up here
         spec.loader.exec_module(module)
     else:
         module = importlib.import_module(mod_name)

@@ -27,7 +27,8 @@ def test_convex_in_y_before_and_after_training(y_in_output, eps):
     for _ in range(30):
         opt.zero_grad()
         x, y = torch.randn(64, 3, dtype=torch.float64), torch.randn(64, 4, dtype=torch.float64)
-        loss = ((g(x, y) - y.sin().sum(1)) ** 2).mean() + sum(g.w_bar(l).sum() for l in range(1, g.n_layers + 1))
+        push = sum(g.w_bar(l).sum() for l in range(1, g.n_layers + 1))  # drives W̄ towards 0
+        loss = ((g(x, y) - y.sin().sum(1)) ** 2).mean() + push
         loss.backward()
         opt.step()
     assert all(bool((g.w_bar(l) >= 0).all()) for l in range(1, g.n_layers + 1))

@@ -1,0 +1,74 @@
+"""Trainers: E2E improves the task loss it optimises, and resume reproduces the same run."""
+
+import copy
+
+import pytest
+import torch
+from newsvendor import Newsvendor
+
+import tbro
+from tbro import E2ETrainer, ETOTrainer, TrainConfig, evaluate
+
+
+@pytest.fixture(scope="module")
+def setup():
+    dom = Newsvendor(tbro.from_dict(Newsvendor.Config, {"n_samples": 400}))
+    splits = dom.data(0)
+    torch.manual_seed(0)
+    model = dom.make_predictor("box")
+    ETOTrainer(TrainConfig(epochs=20, lr=3e-3), progress=False).fit(model, splits)
+    return dom, splits, model
+
+
+def _params(m):
+    return torch.cat([p.detach().reshape(-1) for p in m.parameters()])
+
+
+def test_eto_reduces_prediction_loss(setup):
+    dom, splits, _ = setup
+    torch.manual_seed(1)
+    m = dom.make_predictor("box")
+    before = float(m.pred_loss(*splits.val).detach())
+    hist = ETOTrainer(TrainConfig(epochs=5, lr=3e-3), progress=False).fit(m, splits)
+    assert hist[-1]["best_val"] < before
+
+
+def test_e2e_resume_matches_uninterrupted_run(setup, tmp_path):
+    dom, splits, eto = setup
+    cfg = TrainConfig(epochs=3, lr=1e-3, alpha=0.2, seed=5, batch_size=64, patience=10)
+    straight = copy.deepcopy(eto)
+    E2ETrainer(dom, "box", cfg, progress=False).fit(straight, splits)
+    resumed = copy.deepcopy(eto)
+    ck = tmp_path / "e2e.ckpt"
+    E2ETrainer(dom, "box", cfg, checkpoint=ck, progress=False).fit(resumed, splits, stop_after=1)
+    assert ck.exists()
+    interrupted = _params(resumed)
+    fresh = copy.deepcopy(eto)  # a new process: model re-created, state comes from the checkpoint
+    hist = E2ETrainer(dom, "box", cfg, checkpoint=ck, progress=False).fit(fresh, splits)
+    assert [h["epoch"] for h in hist] == [0, 1, 2]
+    assert torch.equal(_params(fresh), _params(straight))
+    assert not torch.equal(interrupted, _params(straight))
+    m1 = evaluate(fresh, dom, "box", splits, 0.2)
+    m2 = evaluate(straight, dom, "box", splits, 0.2)
+    assert m1 == m2
+
+
+def test_e2e_task_gradient_reaches_the_predictor(setup):
+    dom, splits, eto = setup
+    model = copy.deepcopy(eto)
+    X, Y = splits.train
+    q = tbro.conformal_quantile(model.score(X[:40], Y[:40]), 0.2)
+    res = dom.decide("box", model.set_params(X[40:60], q), X[40:60])
+    loss = dom.task_loss(Y[40:60], res, X[40:60]).mean()
+    loss.backward()
+    grads = [p.grad for p in model.radius.parameters()]
+    assert all(g is not None for g in grads) and sum(float(g.abs().sum()) for g in grads) > 0
+
+
+def test_bad_train_config():
+    with pytest.raises(ValueError, match="alpha"):
+        TrainConfig(alpha=1.0)
+    with pytest.raises(ValueError, match="aggregator"):
+        TrainConfig(aggregator="mean")
+    with pytest.raises(ValueError, match="epochs"):
+        TrainConfig(epochs=0)
