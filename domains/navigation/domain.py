@@ -59,6 +59,7 @@ class NavigationConfig:
     epochs: int = 4
     num_minibatches: int = 2
     lr: float = 2.5e-4
+    lr_decay: bool = True
     hidden: int = 128
     max_steps: int = 250
     crop_size: int = 15
@@ -127,6 +128,7 @@ class NavigationConfig:
             epochs=self.epochs,
             num_minibatches=self.num_minibatches,
             lr=float(self.lr),
+            linear_decay=self.lr_decay,
             chunk_updates=self.checkpoint_every,
         )
 
@@ -146,8 +148,12 @@ class NavigationDomain(tbro.Domain):
     name: ClassVar[str] = "navigation"
     Config: ClassVar[type] = NavigationConfig
     presets: ClassVar[dict[str, dict[str, Any]]] = {
-        # about 1-3 minutes on 2 shared cores: a smoke run with every output file
-        "quick": {"total_frames": 16_384, "eval_episodes": 50, "seeds": (0,)},
+        # a few minutes on 2 shared cores: a smoke run with every output file, on the small
+        # houses and constant lr of benchmarks/nav_baselines.py (16 of its 64 updates)
+        "quick": {
+            "total_frames": 16_384, "eval_episodes": 50, "seeds": (0,), "env_size": 11,
+            "max_steps": 200, "lr": 1e-3, "lr_decay": False,
+        },
         # the paper-style run: ~2M frames per seed (hours on this machine), 3 seeds
         "full": {
             "total_frames": 2_000_000,
