@@ -260,6 +260,33 @@ def format_table(summary: pd.DataFrame, metrics: tuple[str, ...] = METRICS) -> s
 
 
 def write_summary(run_dir: Path, summary: pd.DataFrame) -> None:
+    """Write the summary table as CSV, JSON and markdown, and a task-loss bar chart."""
     atomic_write_csv(run_dir / "summary.csv", summary)
     atomic_write_json(run_dir / "summary.json", summary.to_dict("records"))
     atomic_write_text(run_dir / "summary.md", format_table(summary) + "\n")
+    if not summary.empty and "task_loss_mean" in summary.columns:
+        plot_summary(summary, run_dir / "summary.png")
+
+
+def plot_summary(summary: pd.DataFrame, path: Path) -> None:
+    """Bar chart of test task loss (mean ± std over seeds) per set and method, one panel per α."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    alphas = sorted(summary["alpha"].unique())
+    fig, axes = plt.subplots(1, len(alphas), figsize=(4 + 3 * len(alphas), 3.5), squeeze=False)
+    for ax, a in zip(axes[0], alphas, strict=True):
+        part = summary[summary["alpha"] == a]
+        labels = [f"{r['set']}\n{r['method']}" for _, r in part.iterrows()]
+        ax.bar(range(len(part)), part["task_loss_mean"], yerr=part["task_loss_std"].fillna(0),
+               color=["#4c72b0" if m == "eto" else "#dd8452" for m in part["method"]])
+        ax.set_xticks(range(len(part)), labels, fontsize=8)
+        ax.set_title(f"alpha = {a:g}")
+        ax.set_ylabel("test task loss")
+    fig.tight_layout()
+    tmp = path.with_name(f".{path.name}.tmp.png")
+    fig.savefig(tmp, dpi=120)
+    plt.close(fig)
+    tmp.replace(path)

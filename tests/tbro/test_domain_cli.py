@@ -62,5 +62,5 @@ def test_cli_runs_a_domain_file_end_to_end(tmp_path):
     proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stderr[-2000:]
     assert "| box | e2e |" in proc.stdout
-    for f in ("config.json", "results.csv", "summary.csv", "summary.json", "summary.md"):
+    for f in ("config.json", "results.csv", "summary.csv", "summary.json", "summary.md", "summary.png"):
         assert (out / f).exists(), f
