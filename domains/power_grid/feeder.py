@@ -326,3 +326,11 @@ def m_p(z: np.ndarray) -> np.ndarray:
 def m_q(z: np.ndarray) -> np.ndarray:
     """M_Q(z) = -2 Im(gamma o conj(z)): sensitivity of the squared-voltage drop to reactive flow."""
     return -2.0 * np.imag(GAMMA * np.conj(z))
+
+
+if __name__ == "__main__":  # write the default feeder as a JSON template to edit
+    import sys
+
+    target = sys.argv[1] if len(sys.argv) > 1 else "feeder.json"
+    default_feeder().to_json(target)
+    print(f"wrote the default 7-node feeder to {target}")

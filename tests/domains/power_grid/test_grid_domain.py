@@ -119,3 +119,17 @@ def test_predictors_are_tbro_set_predictors(domain):
         assert isinstance(pred, cls)
         x = domain.data(0).train[0][:4]
         assert pred.point(x).shape == (4, 24)
+
+
+def test_feeder_json_replaces_the_default(tmp_path):
+    import dataclasses
+
+    from domains.power_grid.feeder import default_feeder
+
+    f = default_feeder()
+    bats = tuple(dataclasses.replace(b, p_max=0.05) for b in f.batteries[:2])
+    path = tmp_path / "feeder.json"
+    dataclasses.replace(f, batteries=bats).to_json(path)
+    d = PowerGridDomain.from_preset("quick", {"n_days": 60, "feeder_json": str(path)})
+    d.data(0)
+    assert d.model.n_batteries == 2 and np.allclose(d.model.p_max, 0.05)
