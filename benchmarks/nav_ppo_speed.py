@@ -3,7 +3,8 @@
 For every agent: one warm-up update, then ``--updates`` timed PPO updates (rollout collection
 on ``tbro/MultiON-v0`` + the PPO epochs). Prints a table and writes
 ``benchmarks/results/nav_ppo_speed.{json,md}``. The 1-minute load average is recorded because
-the machine is shared: a load above the core count means the numbers are lower bounds.
+the machine is shared: with a load above the core count the wall-clock numbers are lower bounds,
+and frames per CPU-second (process time, 1 thread) is the figure that transfers to an idle core.
 
     python benchmarks/nav_ppo_speed.py [--updates 3] [--hidden 128]
 """
@@ -32,6 +33,7 @@ def measure(agent: str, args: argparse.Namespace) -> dict[str, float | str | int
     try:
         tr.train_update()  # warm-up
         t_collect = t_update = 0.0
+        cpu0 = time.process_time()
         for _ in range(args.updates):
             t0 = time.perf_counter()
             tr.collect()
@@ -41,6 +43,7 @@ def measure(agent: str, args: argparse.Namespace) -> dict[str, float | str | int
             tr.update_idx += 1
             t_collect += t1 - t0
             t_update += t2 - t1
+        cpu = time.process_time() - cpu0
     finally:
         tr.close()
     frames = args.updates * ppo.frames_per_update
@@ -48,6 +51,7 @@ def measure(agent: str, args: argparse.Namespace) -> dict[str, float | str | int
         "agent": agent,
         "params": sum(p.numel() for p in policy.parameters()),
         "frames_per_s": round(frames / (t_collect + t_update), 1),
+        "frames_per_cpu_s": round(frames / cpu, 1),
         "collect_frames_per_s": round(frames / t_collect, 1),
         "update_s_per_rollout": round(t_update / args.updates, 3),
         "load_avg_1min": round(os.getloadavg()[0], 2),
@@ -74,12 +78,13 @@ def main() -> None:
         f"{os.cpu_count()} cores, {platform.processor() or platform.machine()}"
     )
     lines = [
-        "| agent | params | frames/s (PPO) | collect frames/s | update s / rollout | load avg |",
-        "|---|---|---|---|---|---|",
+        "| agent | params | frames/s (wall) | frames / CPU-s | collect frames/s (wall) | "
+        "update s / rollout | load avg |",
+        "|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         lines.append(
-            f"| {r['agent']} | {r['params']:,} | {r['frames_per_s']} | "
+            f"| {r['agent']} | {r['params']:,} | {r['frames_per_s']} | {r['frames_per_cpu_s']} | "
             f"{r['collect_frames_per_s']} | {r['update_s_per_rollout']} | "
             f"{r['load_avg_1min']} |"
         )
