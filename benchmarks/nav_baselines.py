@@ -192,21 +192,52 @@ def main() -> None:
     p.add_argument("--rollout-len", type=int, default=128)
     p.add_argument("--eval-episodes", type=int, default=100)
     p.add_argument("--out", type=Path, default=RESULTS / "nav_baselines.csv")
-    p.add_argument("--table-only", action="store_true")
+    p.add_argument("--table-only", action="store_true", help="rewrite the .md table and print it")
+    p.add_argument(
+        "--skip-from",
+        default="",
+        help="comma-separated CSVs of cells done elsewhere (a parallel worker), skipped here",
+    )
+    p.add_argument(
+        "--merge",
+        default="",
+        help="comma-separated worker CSVs (and their _curves) "
+        "whose cells are appended to --out, then the table is rewritten",
+    )
     args = p.parse_args()
     torch.set_num_threads(1)
     out: Path = args.out
     md = out.with_suffix(".md")
     curves = out.with_name(out.stem + "_curves.csv")
-    if args.table_only:
-        print(setup(args) + "\n\n" + table(read_rows(out)))
-        return
     from tbro.io import atomic_write_text
+
+    if args.merge:
+        have = done_cells(read_rows(out))
+        for other in [Path(x) for x in args.merge.split(",")]:
+            rows = [
+                r for r in read_rows(other) if (r["agent"], r["task"], int(r["seed"])) not in have
+            ]
+            cells = {(r["agent"], r["task"], int(r["seed"])) for r in rows}
+            oc = other.with_name(other.stem + "_curves.csv")
+            append_rows(out, rows)
+            append_rows(
+                curves,
+                [r for r in read_rows(oc) if (r["agent"], r["task"], int(r["seed"])) in cells],
+            )
+            have |= cells
+    if args.table_only or args.merge:
+        text = setup(args) + "\n\n" + table(read_rows(out))
+        atomic_write_text(md, text + "\n")
+        print(text)
+        return
+    elsewhere: set[tuple[str, str, int]] = set()
+    for other in [Path(x) for x in args.skip_from.split(",") if x]:
+        elsewhere |= done_cells(read_rows(other))
 
     for seed in [int(s) for s in args.seeds.split(",")]:
         for task in args.tasks.split(","):
             for agent in args.agents.split(","):
-                if (agent, task, seed) in done_cells(read_rows(out)):
+                if (agent, task, seed) in done_cells(read_rows(out)) | elsewhere:
                     print(f"skip {agent} {task} seed {seed} (already in {out.name})", flush=True)
                     continue
                 t0 = time.perf_counter()
