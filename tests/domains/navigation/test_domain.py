@@ -133,4 +133,4 @@ def test_rerun_after_crash_resumes_to_identical_result(
     # a finished run is not retrained, and a changed training key is refused, naming it
     assert tiny(agent="oraclemap").run(tmp_path / "crash", progress=False) == ref
     with pytest.raises(ValueError, match="lr"):
-        tiny(agent="oraclemap", lr=1e-3).run(tmp_path / "crash", progress=False)
+        tiny(agent="oraclemap", lr=5e-4).run(tmp_path / "crash", progress=False)
