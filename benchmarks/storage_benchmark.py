@@ -72,6 +72,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--out", default="", help="results CSV (default benchmarks/results/"
                    "storage_benchmark[_shuffle].csv)")
     p.add_argument("--plan", action="store_true", help="print the cells and exit")
+    p.add_argument("--report-only", action="store_true",
+                   help="rewrite the summary table and plot from the CSV and exit")
     return p.parse_args(argv)
 
 
@@ -108,16 +110,21 @@ def main(argv: list[str] | None = None) -> int:
         raise SystemExit(f"--set/--shuffle differ from the settings this run started with "
                          f"({stamp}); use another --out to start a separate benchmark")
     tbro.io.atomic_write_json(stamp, settings)
+    if args.report_only:
+        write_storage_report(pd.read_csv(csv_path),
+                             csv_path.with_name(csv_path.stem + "_summary.md"),
+                             csv_path.with_name(csv_path.stem + "_task_loss_vs_alpha.png"))
+        return 0
     cells = cell_list(args)
     done = _done(csv_path)
-    todo = [c for c in cells if c not in done]
-    print(f"storage benchmark: {len(cells)} cells, {len(cells) - len(todo)} done, "
-          f"{len(todo)} to run -> {csv_path}", flush=True)
+    pending = [c for c in cells if c not in done]
+    print(f"storage benchmark: {len(cells)} cells, {len(cells) - len(pending)} done, "
+          f"{len(pending)} to run -> {csv_path}", flush=True)
     if args.plan:
         for c in cells:
-            print(("done " if c in done else "todo ") + " ".join(map(str, c)))
+            print(("done " if c in done else "pending ") + " ".join(map(str, c)))
         return 0
-    for method, kind, alpha, seed in todo:
+    for method, kind, alpha, seed in pending:
         cfg = {"seeds": [seed], "sets": [kind], "methods": [method], "alphas": [alpha],
                "shuffle": args.shuffle, "data_path": args.data_path, **overrides}
         domain = StorageDomain.from_preset("full", cfg)
@@ -139,7 +146,7 @@ def main(argv: list[str] | None = None) -> int:
         results = pd.read_csv(csv_path)
         write_storage_report(results, csv_path.with_name(csv_path.stem + "_summary.md"),
                              csv_path.with_name(csv_path.stem + "_task_loss_vs_alpha.png"))
-    if not todo and csv_path.exists():
+    if not pending and csv_path.exists():
         results = pd.read_csv(csv_path)
         write_storage_report(results, csv_path.with_name(csv_path.stem + "_summary.md"),
                              csv_path.with_name(csv_path.stem + "_task_loss_vs_alpha.png"))

@@ -54,7 +54,7 @@ class StorageConfig(tbro.SupervisedConfig):
     methods: tuple[str, ...] = ("eto", "e2e")
     alphas: tuple[float, ...] = (0.1,)
     epochs: int = 100
-    e2e_epochs: int = 10
+    e2e_epochs: int = 5
     batch_size: int = 64
     lr: float = 1e-3
     e2e_lr: float = 1e-4
@@ -309,13 +309,14 @@ def plot_task_loss_vs_alpha(summary: pd.DataFrame, path: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    colors = {k: f"C{i}" for i, k in enumerate(SET_KINDS)}
     fig, ax = plt.subplots(figsize=(6.5, 4.2))
     for (kind, method), g in summary.groupby(["set", "method"], sort=True):
         g = g.sort_values("alpha")
         std = g["task_loss_std"].fillna(0.0)
-        ls = "-" if method == "e2e" else "--"
-        ax.errorbar(g["alpha"], g["task_loss_mean"], yerr=std, ls=ls, marker="o", capsize=3,
-                    label=f"{method.upper()} {kind}")
+        ls, mk = ("-", "o") if method != "eto" else ("--", "s")
+        ax.errorbar(g["alpha"], g["task_loss_mean"], yerr=std, ls=ls, marker=mk, capsize=3,
+                    color=colors.get(kind), label=f"{method.upper()} {kind}")
     if "extra_perfect_foresight_mean" in summary:
         ax.axhline(float(summary["extra_perfect_foresight_mean"].mean()), color="k", lw=0.8,
                    ls=":", label="perfect foresight")
