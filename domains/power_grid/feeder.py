@@ -221,7 +221,7 @@ def default_feeder() -> Feeder:
     """The paper's 7-node binary tree (0 -> 1, 2; 1 -> 3, 4; 2 -> 5, 6) with config-601 lines.
 
     Unbalanced residential-style loads (about 3.1 MW at the evening peak) and four 300 kW / 1.2 MWh
-    batteries at the leaves (10-90 % SOC window, start and end at 50 %).
+    batteries at the leaves (SOC window 10-100 %, start and end at 50 %).
     """
     lines = (
         Line(0, 1, 3000.0),
