@@ -11,14 +11,10 @@ import diffcp
 import torch
 from torch import nn
 
-from tbro.layers.backend import BACKENDS, LayerBackend
+from tbro.layers.backend import BACKENDS, DEFAULT_SOLVER_ARGS, LayerBackend, merge_solver_args
 
 SOLVER_ERRORS: tuple[type[BaseException], ...] = (diffcp.SolverError, cp.error.SolverError,
                                                  ArithmeticError)
-# SCS (through diffcp) reports infeasibility as an error, which the layer turns into a per-member
-# NaN + mask; diffcp's Clarabel path can return an infeasible member's iterate silently.
-DEFAULT_SOLVER_ARGS: dict[str, Any] = {"solve_method": "SCS", "eps_abs": 1e-7, "eps_rel": 1e-7,
-                                       "max_iters": 50000}
 
 
 @dataclass
@@ -81,7 +77,7 @@ class RobustLayer(nn.Module):
             epi = cp.Problem(cp.Minimize(self._tau), [*problem.constraints, f <= self._tau])
         else:
             epi = cp.Problem(cp.Maximize(self._tau), [*problem.constraints, f >= self._tau])
-        self.solver_args = {**DEFAULT_SOLVER_ARGS, **(solver_args or {})}
+        self.solver_args = merge_solver_args(DEFAULT_SOLVER_ARGS, solver_args)
         if isinstance(backend, str) and backend not in BACKENDS:
             raise ValueError(f"backend must be one of {sorted(BACKENDS)}, got {backend!r}")
         backend_cls = BACKENDS[backend] if isinstance(backend, str) else backend

@@ -126,3 +126,18 @@ def test_unbatched_value_is_scalar():
     res = layer(*_inputs())
     assert res.value.ndim == 0 and res.solution[0].shape == (4,)
     assert np.isfinite(float(res.value))
+
+
+def test_other_solve_method_drops_scs_defaults_and_no_grad_path_accepts_mode():
+    layer, _ = _box_layer()
+    c, r, a = _inputs(seed=4)
+    ref = layer(c, r, a)
+    clar = RobustLayer(layer.problem, layer.parameters_, layer.variables_,
+                       solver_args={"solve_method": "Clarabel"})
+    out = clar(c, r, a)
+    assert torch.allclose(out.solution[0], ref.solution[0], atol=2e-4)
+    per_call = layer(c, r, a, solver_args={"solve_method": "Clarabel"})
+    assert torch.allclose(per_call.solution[0], ref.solution[0], atol=2e-4)
+    with torch.no_grad():
+        dense = layer(c, r, a, solver_args={"mode": "dense"})
+    assert torch.allclose(dense.solution[0], ref.solution[0], atol=2e-4)

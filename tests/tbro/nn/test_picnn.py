@@ -43,41 +43,38 @@ def test_nonconvex_network_fails_the_midpoint_check():
     assert _midpoint_gap(g) > 1e-6
 
 
-def _projected_ascent(g: PICNN, x: torch.Tensor, q: float, c: torch.Tensor, starts: int = 30,
-                      steps: int = 300) -> float:
-    """max cᵀy over {g(x, y) ≤ q} by ascent + bisection projection back onto the set."""
-    best = -np.inf
+def _projected_ascent(g: PICNN, x: torch.Tensor, q: float, c: torch.Tensor, starts: int = 64,
+                      steps: int = 200) -> float:
+    """max cᵀy over {g(x, y) ≤ q}: batched ascent from many starts, each step pulled back onto
+    the set by bisection towards an interior point (independent of the LP lift)."""
     gen = torch.Generator().manual_seed(0)
-    with torch.no_grad():
-        # an interior point: minimise g by subgradient descent
-        y0 = torch.zeros(1, g.y_dim, dtype=torch.float64)
-    y0.requires_grad_(True)
+    y0 = torch.zeros(1, g.y_dim, dtype=torch.float64, requires_grad=True)
     opt = torch.optim.Adam([y0], lr=0.05)
-    for _ in range(500):
+    for _ in range(300):  # an interior point: approximately minimise g
         opt.zero_grad()
         g(x, y0).sum().backward()
         opt.step()
     y0 = y0.detach()
-    assert float(g(x, y0)) <= q
-    for _ in range(starts):
-        y = y0 + 0.1 * torch.randn(1, g.y_dim, generator=gen, dtype=torch.float64)
-        if float(g(x, y)) > q:
-            y = y0.clone()
+    assert float(g(x, y0).detach()) <= q
+    X = x.expand(starts, -1)
+    with torch.no_grad():
+        y = y0 + 0.5 * torch.randn(starts, g.y_dim, generator=gen, dtype=torch.float64)
+        out = g(X, y) > q
+        y[out] = y0.expand(starts, -1)[out]
         for t in range(steps):
             cand = y + (0.5 / (1 + t) ** 0.5) * c
-            with torch.no_grad():
-                if float(g(x, cand)) > q:  # bisection back onto the segment [y0, cand]
-                    lo, hi = 0.0, 1.0
-                    for _ in range(30):
-                        mid = (lo + hi) / 2
-                        if float(g(x, y0 + mid * (cand - y0))) <= q:
-                            lo = mid
-                        else:
-                            hi = mid
-                    cand = y0 + lo * (cand - y0)
-            y = cand
-        best = max(best, float(c @ y[0]))
-    return best
+            lo = torch.zeros(starts, 1, dtype=torch.float64)
+            hi = torch.ones(starts, 1, dtype=torch.float64)
+            inside = (g(X, cand) <= q).unsqueeze(1)
+            lo[inside] = 1.0
+            for _ in range(25):  # bisection on the segment [y0, cand] for the outside ones
+                mid = (lo + hi) / 2
+                ok = (g(X, y0 + mid * (cand - y0)) <= q).unsqueeze(1)
+                lo = torch.where(inside, lo, torch.where(ok, mid, lo))
+                hi = torch.where(inside, hi, torch.where(ok, hi, mid))
+            y = y0 + lo * (cand - y0)
+        assert bool((g(X, y) <= q + 1e-9).all())
+        return float((y @ c).max())
 
 
 @pytest.mark.parametrize("seed", [0, 1, 2])
