@@ -46,7 +46,14 @@ class StorageConfig(tbro.SupervisedConfig):
     """Storage benchmark settings; see the module docstring for the protocol.
 
     ``data_path``: the PJM CSV (relative paths from the repo root); empty means
-    ``$TBRO_PJM_DATA`` or ``../shared/data/pjm/storage_data.csv``.
+    ``$TBRO_PJM_DATA`` or ``../shared/data/pjm/storage_data.csv``. ``shuffle``: random instead
+    of chronological test days. ``n_train``/``n_cal``/``n_val``/``test_frac``: split sizes
+    (``n_val`` is taken out of ``n_train``). ``hidden``: MLP backbone width.
+    ``picnn_hidden``/``picnn_layers``/``picnn_eps``: PICNN score (ε‖y‖₁ term for compactness).
+    ``price_lower``/``price_upper``: $/MWh bounds intersected with PICNN sets (PJM's offer cap
+    was $1000/MWh). ``e2e_batch_size``/``e2e_patience``: E2E batch (split in halves for
+    calibration and task loss) and early-stopping patience. ``bound_check_days``: test days on
+    which the PICNN bound guard is checked. ``torch_threads``: torch CPU threads during ``run``.
     """
 
     seeds: tuple[int, ...] = (0,)
@@ -76,6 +83,7 @@ class StorageConfig(tbro.SupervisedConfig):
     e2e_batch_size: int = 256
     e2e_patience: int = 2
     bound_check_days: int = 146
+    torch_threads: int = 1
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -86,7 +94,8 @@ class StorageConfig(tbro.SupervisedConfig):
             if not 0.0 < float(a) < 1.0:
                 raise ValueError(f"alphas: each must be in (0, 1), got {a}")
         for name in ("hidden", "picnn_hidden", "picnn_layers", "e2e_batch_size", "e2e_patience",
-                     "epochs", "e2e_epochs", "batch_size", "patience", "bound_check_days"):
+                     "epochs", "e2e_epochs", "batch_size", "patience", "bound_check_days",
+                     "torch_threads"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name}: must be >= 1, got {getattr(self, name)}")
         if self.picnn_eps < 0:
@@ -257,6 +266,12 @@ class StorageDomain(tbro.SupervisedDomain):
         hits = self.layers.bound_hits(set_kind, pp, res.solution[0], res.solution[1])
         out["extra_bound_hit_frac"] = float(hits.mean())
         return out
+
+    def run(self, run_dir: Path, progress: bool = True) -> dict[str, Any]:
+        """The default ETO/E2E sweep, with torch limited to ``torch_threads`` threads (the
+        networks are tiny; extra threads only add overhead on a shared CPU)."""
+        torch.set_num_threads(self.config.torch_threads)
+        return super().run(run_dir, progress)
 
     def report(self, run_dir: Path, results: pd.DataFrame, summary: pd.DataFrame,
                models: dict, splits: dict) -> None:
