@@ -115,7 +115,7 @@ class StorageDomain(tbro.SupervisedDomain):
     name: ClassVar[str] = "storage"
     Config: ClassVar[type] = StorageConfig
     presets: ClassVar[dict[str, dict[str, Any]]] = {
-        # ~2-3 minutes on one free core: one seed, one alpha, short ETO, two E2E epochs.
+        # One seed, one alpha, short ETO, one E2E epoch: about 1.5 CPU-minutes (measured).
         "quick": {"seeds": [0], "alphas": [0.1], "epochs": 30, "patience": 5,
                   "e2e_epochs": 1, "e2e_patience": 1, "bound_check_days": 50},
         # The whole protocol: 10 seeds x 4 alphas x 3 sets x (ETO, E2E); E2E fine-tunes the
