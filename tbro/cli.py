@@ -49,6 +49,9 @@ def main(argv: list[str] | None = None) -> int:
                      help="override a config key (repeatable)")
     run.add_argument("--out", default=None, help="run folder (default: runs/DOMAIN-PRESET-TIME)")
     run.add_argument("--no-progress", action="store_true", help="disable progress bars")
+    run.add_argument("--threads", type=int, default=1,
+                     help="torch intra-op threads (default 1: tbro's work is many small solves, "
+                          "where extra threads only contend; 0 keeps torch's default)")
     args, extra = parser.parse_known_args(argv)
     if args.cmd == "list":
         if extra:
@@ -67,6 +70,13 @@ def main(argv: list[str] | None = None) -> int:
     except (KeyError, ValueError, TypeError) as exc:
         print(f"error: {exc.args[0] if exc.args else exc}", file=sys.stderr)
         return 2
+    if args.threads < 0:
+        print("error: --threads must be >= 0", file=sys.stderr)
+        return 2
+    if args.threads:
+        import torch
+
+        torch.set_num_threads(args.threads)
     stamp = _dt.datetime.now().strftime("%Y%m%d-%H%M%S")
     run_dir = Path(args.out or f"runs/{cls.name}-{args.preset}-{stamp}")
     print(f"tbro: running {cls.name} (preset {args.preset}) into {run_dir}", flush=True)
