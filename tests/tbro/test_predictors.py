@@ -1,0 +1,53 @@
+"""Set predictors: calibrated parameters describe exactly {y : score ≤ q}; the PICNN guard."""
+
+import numpy as np
+import pytest
+import torch
+from torch import nn
+
+from tbro import BoxPredictor, EllipsoidPredictor, PICNNPredictor
+
+
+def _x(n=6, d=3, seed=0):
+    return torch.randn(n, d, generator=torch.Generator().manual_seed(seed), dtype=torch.float64)
+
+
+@pytest.mark.parametrize("cls", [BoxPredictor, EllipsoidPredictor, PICNNPredictor])
+def test_membership_agrees_with_score(cls):
+    torch.manual_seed(0)
+    model = cls(nn.Identity(), 3, 2).double()
+    x = _x()
+    y = torch.randn(6, 2, dtype=torch.float64)
+    with torch.no_grad():
+        s = model.score(x, y)
+        q = float(s.median())
+        params = model.set_params(x, q)
+    S = model.make_set()
+    for i in range(6):
+        inside = S.contains(y[i].numpy(), *[p[i].numpy() for p in params], tol=1e-7)
+        if abs(float(s[i]) - q) > 1e-6:
+            assert inside == bool(s[i] <= q), (i, float(s[i]), q)
+
+
+def test_picnn_guard_fires_when_q_is_below_the_minimum_and_is_reported():
+    torch.manual_seed(1)
+    model = PICNNPredictor(nn.Identity(), 3, 2).double()
+    x = _x(4)
+    with torch.no_grad():
+        mins = model.picnn.min_score(model.features(x))
+        q = float(mins.min()) - 1.0            # every set would be empty
+        with pytest.warns(RuntimeWarning, match="guard fired for 4 of 4"):
+            A, b = model.set_params(x, q)
+    assert model.guard_fired == 4
+    S = model.make_set()
+    for i in range(4):                         # non-empty now: the set's LP has a maximiser
+        val, u = S.primal_max(np.ones(2), A[i].numpy(), b[i].numpy())
+        assert np.isfinite(val)
+
+
+def test_predictors_reject_bad_input():
+    model = BoxPredictor(nn.Identity(), 3, 2)
+    with pytest.raises(ValueError, match="x contains NaN"):
+        model.score(torch.full((2, 3), float("nan")), torch.zeros(2, 2))
+    with pytest.raises(ValueError, match="feat_dim"):
+        BoxPredictor(nn.Identity(), 4, 2).score(torch.zeros(2, 3), torch.zeros(2, 2))
