@@ -1,12 +1,15 @@
-"""PPO on the real ``tbro/MultiON-v0`` (tiny houses): autoreset masks, replay, aux labels."""
+"""PPO on the real ``tbro/MultiON-v0`` (tiny houses): autoreset masks, replay, aux labels,
+learning above the random policy."""
 
 from __future__ import annotations
 
 import math
 
+import numpy as np
+import pytest
 import torch
 
-from domains.navigation.agents import PolicyConfig, PPOConfig, PPOTrainer
+from domains.navigation.agents import PolicyConfig, PPOConfig, PPOTrainer, evaluate_policy
 from domains.navigation.train import build_policy, make_env_factory
 
 torch.set_num_threads(1)
@@ -74,3 +77,33 @@ def test_real_env_training_is_deterministic_per_seed() -> None:
     )
     a.close()
     b.close()
+
+
+@pytest.mark.slow
+def test_short_ppo_run_on_tiny_real_layout_beats_random_policy() -> None:
+    make = make_env_factory(
+        "oraclemap",
+        "smon",
+        m=1,
+        k=2,
+        split="train",
+        max_steps=20,
+        crop_size=7,
+        env_kwargs={"size": 9, "n_train_layouts": 1},
+    )
+    small = PolicyConfig(hidden=32, visual_dim=32, map_dim=32, goal_dim=8, action_dim=8)
+    policy = build_policy("oraclemap", make, small, seed=0)
+    cfg = PPOConfig(num_envs=8, rollout_len=32, num_minibatches=2, lr=5e-3, linear_decay=False)
+    tr = PPOTrainer(make, policy, cfg, seed=0, total_updates=40)
+    tr.train()
+    tr.close()
+    trained = np.array([e["return"] for e in evaluate_policy(policy, make, 64, 8, seed=5)])
+    with torch.no_grad():  # uniform random policy: zero actor
+        policy.actor.weight.zero_()
+        policy.actor.bias.zero_()
+    rand = np.array([e["return"] for e in evaluate_policy(policy, make, 64, 8, seed=5)])
+    t_stat = (trained.mean() - rand.mean()) / np.sqrt(
+        trained.var() / len(trained) + rand.var() / len(rand)
+    )
+    assert t_stat > 3.0, (trained.mean(), rand.mean())
+    assert trained.mean() > rand.mean() + 0.8
