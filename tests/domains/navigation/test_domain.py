@@ -12,6 +12,7 @@ import torch
 import tbro
 from domains.navigation.agents import PPOTrainer
 from domains.navigation.domain import NavigationConfig, NavigationDomain
+from domains.navigation.evaluate import evaluate_run
 
 torch.set_num_threads(1)
 
@@ -103,6 +104,12 @@ def test_tiny_run_writes_every_output(tmp_path: Path) -> None:
         assert 0.0 <= table[f"{m}_mean"].min() and table[f"{m}_mean"].max() <= 1.0
     assert "Success" in (tmp_path / "summary.md").read_text()
     assert json.loads((tmp_path / "config.json").read_text())["agent"] == "oracleegomap_aux"
+    # re-evaluating the saved policy reproduces the stored evaluation exactly
+    again = evaluate_run(tmp_path)
+    stored = json.loads((sd / "eval_metrics.json").read_text())["metrics"]
+    assert again["per_seed"][0] == stored
+    other = evaluate_run(tmp_path, splits=("val",), episodes=3)
+    assert other["aggregate"]["val"]["seeds"] == 1.0
 
 
 def test_rerun_after_crash_resumes_to_identical_result(

@@ -1,0 +1,91 @@
+"""Re-evaluate the trained policies of a ``tbro run navigation`` folder on any split.
+
+    python -m domains.navigation.evaluate RUN_DIR [--splits test,test_family] [--episodes 200]
+
+With the run's own splits, episode count and seeds this reproduces ``seed_S/eval_metrics.json``
+exactly (evaluation is seeded by ``10_000 + seed``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from domains.navigation.domain import NavigationConfig
+from domains.navigation.train import (
+    METRICS,
+    aggregate_seeds,
+    build_policy,
+    evaluate_splits,
+    make_env_factory,
+)
+from tbro.config import from_dict
+
+
+def evaluate_run(
+    run_dir: Path,
+    splits: tuple[str, ...] | None = None,
+    episodes: int | None = None,
+    deterministic: bool | None = None,
+) -> dict[str, Any]:
+    """Per-seed and across-seed metrics of every ``seed_S/policy.pt`` in ``run_dir``."""
+    torch.set_num_threads(1)
+    run_dir = Path(run_dir)
+    cfg_path = run_dir / "config.json"
+    if not cfg_path.exists():
+        raise FileNotFoundError(f"{cfg_path} not found: not a navigation run folder")
+    cfg: NavigationConfig = from_dict(NavigationConfig, json.loads(cfg_path.read_text()))
+    splits = tuple(splits or cfg.eval_splits)
+    episodes = int(episodes or cfg.eval_episodes)
+    det = cfg.eval_deterministic if deterministic is None else deterministic
+    common = dict(
+        m=cfg.m,
+        k=cfg.k,
+        max_steps=cfg.max_steps,
+        crop_size=cfg.crop_size,
+        env_kwargs={"size": cfg.env_size, "n_train_layouts": cfg.n_train_layouts},
+    )
+    factories = {s: make_env_factory(cfg.agent, cfg.task, split=s, **common) for s in splits}
+    per_seed: dict[int, dict[str, dict[str, float]]] = {}
+    for seed in cfg.seeds:
+        weights = run_dir / f"seed_{seed}" / "policy.pt"
+        if not weights.exists():
+            raise FileNotFoundError(f"{weights} not found: seed {seed} has not finished training")
+        policy = build_policy(cfg.agent, factories[splits[0]], cfg.policy(), seed)
+        policy.load_state_dict(torch.load(weights, map_location="cpu", weights_only=True))
+        policy.eval()
+        _, summary = evaluate_splits(
+            policy,
+            factories,
+            episodes,
+            seed=10_000 + seed,
+            num_envs=min(8, episodes),
+            deterministic=det,
+        )
+        per_seed[seed] = summary
+    return {"per_seed": per_seed, "aggregate": aggregate_seeds(list(per_seed.values()))}
+
+
+def main(argv: list[str] | None = None) -> dict[str, Any]:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    p.add_argument("run_dir", type=Path)
+    p.add_argument("--splits", default=None, help="comma-separated (default: the run's)")
+    p.add_argument("--episodes", type=int, default=None, help="per seed and split")
+    p.add_argument("--deterministic", action=argparse.BooleanOptionalAction, default=None)
+    args = p.parse_args(argv)
+    splits = tuple(args.splits.split(",")) if args.splits else None
+    out = evaluate_run(args.run_dir, splits, args.episodes, args.deterministic)
+    for split, row in out["aggregate"].items():
+        cells = "  ".join(
+            f"{m} {row[f'{m}_mean']:.3f} ± {row[f'{m}_seed_std']:.3f}" for m in METRICS
+        )
+        print(f"{split:12s} seeds {int(row['seeds'])}  {cells}")
+    return out
+
+
+if __name__ == "__main__":
+    main()
