@@ -17,6 +17,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from tbro.data import Standardizer
+
 #: per-step input features, in order
 FEATURES = (
     "humidity",
@@ -204,18 +206,4 @@ def chronological_split(
     return tuple(slice(a, b) for a, b in zip(bounds[:-1], bounds[1:], strict=True))  # type: ignore
 
 
-@dataclass(frozen=True)
-class Standardiser:
-    """Per-feature affine standardisation fitted on training inputs only."""
-
-    mean: np.ndarray
-    scale: np.ndarray
-
-    @classmethod
-    def fit(cls, x: np.ndarray) -> Standardiser:
-        flat = x.reshape(-1, x.shape[-1])
-        sd = flat.std(axis=0)
-        return cls(mean=flat.mean(axis=0), scale=np.where(sd > 1e-8, sd, 1.0))
-
-    def __call__(self, x: np.ndarray) -> np.ndarray:
-        return (x - self.mean) / self.scale
+Standardiser = Standardizer  # the core's training-statistics scaler (tbro.data)

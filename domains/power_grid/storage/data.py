@@ -36,6 +36,8 @@ import numpy as np
 import pandas as pd
 from pandas.tseries.holiday import USFederalHolidayCalendar
 
+from tbro.data import Standardizer
+
 T = 24
 N_FEATURES = 4 * T + 5
 COLUMNS = ("datetime", "da_price", "load_forecast", "temp_dca")
@@ -171,30 +173,6 @@ def build_features(frame: pd.DataFrame) -> StorageData:
 def load_storage_data(data_path: str | os.PathLike[str] | None = None) -> StorageData:
     """Read ``storage_data.csv`` (see ``resolve_data_path``) and build the daily data set."""
     return build_features(pd.read_csv(resolve_data_path(data_path)))
-
-
-@dataclass(frozen=True)
-class Standardizer:
-    """Per-column affine map z = (a - mean) / std; std of a constant column is taken as 1."""
-
-    mean: np.ndarray
-    std: np.ndarray
-
-    @classmethod
-    def fit(cls, a: np.ndarray) -> Standardizer:
-        a = np.asarray(a, dtype=np.float64)
-        if a.ndim != 2 or a.shape[0] < 2:
-            raise ValueError(f"a: need a 2-D array with at least 2 rows, got shape {a.shape}")
-        if not np.isfinite(a).all():
-            raise ValueError("a: contains NaN or inf")
-        std = a.std(axis=0)
-        return cls(mean=a.mean(axis=0), std=np.where(std > 1e-12, std, 1.0))
-
-    def transform(self, a: np.ndarray) -> np.ndarray:
-        return (np.asarray(a, dtype=np.float64) - self.mean) / self.std
-
-    def inverse(self, z: np.ndarray) -> np.ndarray:
-        return np.asarray(z, dtype=np.float64) * self.std + self.mean
 
 
 @dataclass(frozen=True)
