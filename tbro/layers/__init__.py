@@ -1,6 +1,21 @@
 """Differentiable robust layers and their solver backends."""
 
-from tbro.layers.backend import BACKENDS, CvxpyLayersBackend, LayerBackend
+from tbro.layers.backend import (
+    BACKENDS,
+    BackendOutput,
+    CvxpyLayersBackend,
+    LayerBackend,
+    SolverFailure,
+    register_backend,
+)
+from tbro.layers.conic_backend import ConicBackend
+from tbro.layers.qp_backend import QPBackend
+from tbro.layers.residuals import Residuals, residuals
 from tbro.layers.robust_layer import LayerResult, RobustLayer
 
-__all__ = ["BACKENDS", "CvxpyLayersBackend", "LayerBackend", "LayerResult", "RobustLayer"]
+register_backend("qp", QPBackend)
+register_backend("conic", ConicBackend)
+
+__all__ = ["BACKENDS", "BackendOutput", "ConicBackend", "CvxpyLayersBackend", "LayerBackend",
+           "LayerResult", "QPBackend", "Residuals", "RobustLayer", "SolverFailure",
+           "register_backend", "residuals"]

@@ -7,14 +7,12 @@ from dataclasses import dataclass
 from typing import Any
 
 import cvxpy as cp
-import diffcp
 import torch
 from torch import nn
 
-from tbro.layers.backend import BACKENDS, DEFAULT_SOLVER_ARGS, LayerBackend, merge_solver_args
-
-SOLVER_ERRORS: tuple[type[BaseException], ...] = (diffcp.SolverError, cp.error.SolverError,
-                                                 ArithmeticError)
+from tbro.layers.backend import BACKENDS, LayerBackend, SolverFailure
+from tbro.layers.canonical import CanonicalProblem
+from tbro.layers.residuals import DEFAULT_RESIDUAL_TOL
 
 
 @dataclass
@@ -41,13 +39,19 @@ class RobustLayer(nn.Module):
 
     Batching follows cvxpylayers: each input tensor has the parameter's shape, optionally with a
     leading batch dimension; unbatched inputs are broadcast. Outputs carry the batch dimension
-    iff some input did. The optimal value is returned through an epigraph variable, so its
-    gradient is exact too. Solver arguments set here are defaults; a call may override them.
+    iff some input did. Solver arguments set here are defaults; a call may override them.
+
+    ``backend="auto"`` picks ``"qp"`` (Clarabel + exact KKT adjoint) for LP/QP problems and
+    ``"conic"`` (diffcp, exact dense adjoint) when the problem has second-order cones;
+    ``"cvxpylayers"`` is the reference. Every member's solve is checked (primal and dual
+    residuals, duality gap, relative to ``residual_tol``); a failed or inaccurate member is NaN with
+    ``ok = False``. ``smoothing`` (QP backend only) adds ``½ρ‖x‖²`` to make LP solutions smooth.
     """
 
     def __init__(self, problem: cp.Problem, parameters: Sequence[cp.Parameter],
-                 variables: Sequence[cp.Variable], backend: str | type[LayerBackend] = "cvxpylayers",
-                 solver_args: dict[str, Any] | None = None) -> None:
+                 variables: Sequence[cp.Variable], backend: str | type[LayerBackend] = "auto",
+                 solver_args: dict[str, Any] | None = None,
+                 residual_tol: float = DEFAULT_RESIDUAL_TOL, smoothing: float = 0.0) -> None:
         super().__init__()
         if not isinstance(problem, cp.Problem):
             raise TypeError(f"problem must be a cvxpy Problem, got {type(problem).__name__}")
@@ -71,17 +75,18 @@ class RobustLayer(nn.Module):
         self.problem = problem
         self.parameters_ = params
         self.variables_ = list(variables)
-        self._tau = cp.Variable(name="epigraph_value")
-        f = problem.objective.expr
-        if isinstance(problem.objective, cp.Minimize):
-            epi = cp.Problem(cp.Minimize(self._tau), [*problem.constraints, f <= self._tau])
-        else:
-            epi = cp.Problem(cp.Maximize(self._tau), [*problem.constraints, f >= self._tau])
-        self.solver_args = merge_solver_args(DEFAULT_SOLVER_ARGS, solver_args)
-        if isinstance(backend, str) and backend not in BACKENDS:
-            raise ValueError(f"backend must be one of {sorted(BACKENDS)}, got {backend!r}")
+        self.solver_args = dict(solver_args or {})
+        if isinstance(backend, str) and backend != "auto" and backend not in BACKENDS:
+            raise ValueError(f"backend must be 'auto' or one of {sorted(BACKENDS)}, got {backend!r}")
+        if backend == "auto":
+            backend = "qp" if CanonicalProblem(problem, params, self.variables_).dims.is_qp \
+                else "conic"
         backend_cls = BACKENDS[backend] if isinstance(backend, str) else backend
-        self.backend = backend_cls(epi, params, [*self.variables_, self._tau], self.solver_args)
+        try:
+            self.backend = backend_cls(problem, params, self.variables_, self.solver_args,
+                                       residual_tol=residual_tol, smoothing=smoothing)
+        except SolverFailure as exc:
+            raise ValueError(str(exc)) from exc
         self.last_failures: list[str] = []
 
     @classmethod
@@ -124,48 +129,21 @@ class RobustLayer(nn.Module):
                else t.to(dtype) for p, t in zip(self.parameters_, out, strict=True)]
         return out, batch
 
+    @property
+    def backend_name(self) -> str:
+        return self.backend.name
+
     def forward(self, *tensors: torch.Tensor,
                 solver_args: dict[str, Any] | None = None) -> LayerResult:
-        """Solve for every batch member; failed members come back NaN with ``ok = False``."""
+        """Solve for every batch member; failed members come back NaN with ``ok = False``.
+
+        The reasons of the failed members are in :attr:`last_failures`.
+        """
         batched, batch = self._prepare(tensors)
-        args = solver_args or {}
-        self.last_failures = []
-        try:
-            sols = self.backend.solve(batched, args)
-            ok = torch.ones(sols[0].shape[0], dtype=torch.bool)
-        except SOLVER_ERRORS as exc:  # a failed member: retry member by member
-            sols, ok = self._solve_each(batched, args, exc)
-        finite = torch.stack([torch.isfinite(s.reshape(s.shape[0], -1)).all(1) for s in sols]).all(0)
-        if not bool(finite.all()):
-            ok = ok & finite
-            sols = tuple(torch.where(finite.view(-1, *([1] * (s.ndim - 1))), s,
-                                     torch.full_like(s, float("nan"))) for s in sols)
-        *solution, value = sols
+        out = self.backend.solve(batched, dict(solver_args or {}))
+        self.last_failures = list(out.reasons)
+        solution, value, ok = list(out.solution), out.value, out.ok
         if batch is None:
             solution = [s[0] for s in solution]
             value, ok = value[0], ok[0]
         return LayerResult(tuple(solution), value, ok)
-
-    def _solve_each(self, batched: list[torch.Tensor], args: dict[str, Any],
-                    first_error: Exception) -> tuple[tuple[torch.Tensor, ...], torch.Tensor]:
-        b = batched[0].shape[0]
-        rows: list[tuple[torch.Tensor, ...] | None] = []
-        for i in range(b):
-            try:
-                rows.append(self.backend.solve([t[i : i + 1] for t in batched], args))
-            except SOLVER_ERRORS as exc:
-                rows.append(None)
-                self.last_failures.append(f"member {i}: {exc}")
-        good = [r for r in rows if r is not None]
-        if not good:
-            shapes = [(1, *v.shape) for v in [*self.variables_, self._tau]]
-            dtype = batched[0].dtype
-            nan = tuple(torch.full(s, float("nan"), dtype=dtype) for s in shapes)
-            rows = [nan] * b
-            self.last_failures.append(f"batch error: {first_error}")
-        else:
-            nan = tuple(torch.full_like(s, float("nan")) for s in good[0])
-            rows = [r if r is not None else nan for r in rows]
-        ok = torch.tensor([r is not nan for r in rows], dtype=torch.bool)
-        sols = tuple(torch.cat([r[j] for r in rows], 0) for j in range(len(rows[0])))
-        return sols, ok

@@ -1,0 +1,231 @@
+"""The QP-form backend: Clarabel's interior-point solve and an exact active-set KKT adjoint.
+
+The problem is canonicalised once (:class:`~tbro.layers.canonical.CanonicalProblem`, QP form: the
+quadratic objective stays a matrix, no epigraph cones) and each batch member is solved by Clarabel
+in the form ``min ½xᵀPx + qᵀx  s.t.  A x + s = b, s ∈ {0}ᵐᵉ × R₊ᵐⁱ``. The value is computed in
+torch from ``(P, q, x)``, so its gradient follows from the solution's.
+
+Backward (per member). With the active set ``𝒜`` (equalities and the inequalities whose dual
+exceeds their slack), the optimality conditions ``Px + q + A_𝒜ᵀ z_𝒜 = 0``, ``A_𝒜 x = b_𝒜`` are
+differentiated; for an incoming gradient ``g = ∂L/∂x`` one sparse solve of the symmetric system
+
+    [ P    A_𝒜ᵀ ] [u]   [g]
+    [ A_𝒜   0   ] [v] = [0]
+
+gives ``∂L/∂q = −u``, ``∂L/∂P = −½(u xᵀ + x uᵀ)``, ``∂L/∂A_𝒜 = −(z uᵀ + v xᵀ)``, ``∂L/∂b_𝒜 = v``
+(zero on inactive rows). This is the exact derivative wherever strict complementarity holds, i.e.
+almost everywhere. The system is factorised once by QDLDL with a tiny quasi-definite
+regularisation ``diag(δ, −δ)`` and refined iteratively against the exact matrix; where it is
+singular and inconsistent (a degenerate LP vertex) the member is listed in
+``last_backward_notes``. (SciPy's SuperLU was tried first and segfaulted on such singular KKT
+systems of the power-grid PICNN layer.)
+
+``smoothing = ρ > 0`` adds ``½ρ‖x‖²`` over all canonical variables: an LP's solution map is
+piecewise constant (zero gradients almost everywhere); the smoothed problem has a unique, smooth
+solution that converges to an LP solution as ρ → 0. The value returned is the smoothed one.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+import clarabel
+import cvxpy as cp
+import numpy as np
+import qdldl
+import scipy.sparse as sp
+import torch
+
+from tbro.layers.backend import BackendOutput, LayerBackend, SolverFailure
+from tbro.layers.canonical import CanonicalProblem
+from tbro.layers.residuals import DEFAULT_RESIDUAL_TOL, residuals
+
+DEFAULT_CLARABEL_ARGS: dict[str, Any] = {"tol_gap_abs": 1e-10, "tol_gap_rel": 1e-10,
+                                         "tol_feas": 1e-10, "tol_ktratio": 1e-8,
+                                         "max_iter": 200}
+_SETTING_NAMES = set(dir(clarabel.DefaultSettings()))
+
+
+def clarabel_settings(args: dict[str, Any]) -> clarabel.DefaultSettings:
+    """Clarabel settings from a dict; an unknown key is an error naming it."""
+    st = clarabel.DefaultSettings()
+    st.verbose = False
+    for k, v in args.items():
+        if k not in _SETTING_NAMES or k.startswith("_"):
+            raise ValueError(f"solver_args: unknown Clarabel setting {k!r}")
+        setattr(st, k, v)
+    return st
+
+
+def clarabel_cones(dims: Any) -> list[Any]:
+    cones: list[Any] = []
+    if dims.zero:
+        cones.append(clarabel.ZeroConeT(dims.zero))
+    if dims.nonneg:
+        cones.append(clarabel.NonnegativeConeT(dims.nonneg))
+    for k in dims.soc:
+        cones.append(clarabel.SecondOrderConeT(k))
+    return cones
+
+
+def _solve_kkt(p: sp.csc_matrix, a_act: sp.csc_matrix, g: np.ndarray, refine: int = 8
+               ) -> tuple[np.ndarray, np.ndarray, float]:
+    """Solve the active-set KKT system ``[[P, Aᵀ], [A, 0]] [u; v] = [g; 0]``.
+
+    One sparse LDLᵀ factorisation (QDLDL) of the quasi-definite regularisation
+    ``[[P + δI, Aᵀ], [A, −δI]]`` followed by iterative refinement against the exact matrix, so the
+    result solves the unregularised system whenever it is solvable. Returns ``(u, v, residual)``
+    with the relative residual of the exact system (large only for a singular, inconsistent one).
+    """
+    n, k = p.shape[0], a_act.shape[0]
+    kkt = sp.bmat([[p, a_act.T], [a_act, None]], format="csc") if k else sp.csc_matrix(p)
+    rhs = np.concatenate([g, np.zeros(k)])
+    scale = max(1.0, float(abs(kkt).max()) if kkt.nnz else 1.0)
+    delta = 1e-9 * scale
+    reg = sp.diags(np.concatenate([np.full(n, delta), np.full(k, -delta)]), format="csc")
+    solver = qdldl.Solver((kkt + reg).tocsc())
+    sol = solver.solve(rhs)
+    norm = 1.0 + float(np.abs(rhs).max())
+    res = np.inf
+    for _ in range(refine):
+        r = rhs - kkt @ sol
+        res = float(np.abs(r).max()) / norm
+        if res < 1e-13:
+            break
+        sol = sol + solver.solve(r)
+    return sol[:n], sol[n:], res
+
+
+class _QPSolve(torch.autograd.Function):
+    """(P values, q, [A|b] values) → (x, ok); the backward pass is the KKT adjoint."""
+
+    @staticmethod
+    def forward(ctx: Any, p_vals: torch.Tensor | None, q: torch.Tensor, a_vals: torch.Tensor,
+                backend: QPBackend, args: dict[str, Any]) -> tuple[torch.Tensor, torch.Tensor]:
+        canon = backend.canon
+        bsz, n = q.shape[0], canon.n
+        pv = None if p_vals is None else p_vals.detach().cpu().numpy()
+        qv = q.detach().cpu().numpy()
+        av = a_vals.detach().cpu().numpy()
+        xs = np.full((bsz, n), np.nan)
+        members: list[tuple[Any, ...] | None] = []
+        reasons: list[str] = []
+        tol = args.pop("residual_tol", backend.residual_tol)
+        settings = clarabel_settings({**DEFAULT_CLARABEL_ARGS, **args})
+        cones = clarabel_cones(canon.dims)
+        for i in range(bsz):
+            p, a, b = canon.matrices(None if pv is None else pv[i], av[i])
+            if backend.smoothing:
+                p = (p + backend.smoothing * sp.eye(n, format="csc")).tocsc()
+            qi = qv[i, :-1]
+            try:
+                sol = clarabel.DefaultSolver(sp.triu(p, format="csc"), qi, a, b, cones,
+                                             settings).solve()
+            except BaseException as exc:  # noqa: BLE001 - a panic in the solver is a failure
+                members.append(None)
+                reasons.append(f"member {i}: Clarabel raised {exc!r}")
+                continue
+            x, z, s = np.asarray(sol.x), np.asarray(sol.z), np.asarray(sol.s)
+            status = str(sol.status)
+            res = residuals(p, qi, a, b, canon.dims, x, z)
+            why = res.failure(tol)
+            if status not in ("Solved", "AlmostSolved") or why is not None:
+                members.append(None)
+                reasons.append(f"member {i}: Clarabel status {status}"
+                               + (f"; {why}" if why else ""))
+                continue
+            xs[i] = x
+            members.append((p, a, x, z, s))
+        ctx.members = members
+        ctx.canon = canon
+        ctx.has_p = p_vals is not None
+        ctx.backend = backend
+        backend.last_reasons = reasons
+        ok = torch.tensor([m is not None for m in members], dtype=torch.bool)
+        ctx.mark_non_differentiable(ok)
+        return torch.from_numpy(xs).to(q), ok
+
+    @staticmethod
+    def backward(ctx: Any, gx: torch.Tensor, _gok: torch.Tensor) -> tuple[Any, ...]:
+        canon: CanonicalProblem = ctx.canon
+        g_all = gx.detach().cpu().numpy()
+        bsz = g_all.shape[0]
+        gq = np.zeros((bsz, canon.n + 1))
+        ga = np.zeros((bsz, len(canon.A_indices)))
+        gp = np.zeros((bsz, len(canon.P_indices))) if ctx.has_p else None
+        nz, nn = canon.dims.zero, canon.dims.nonneg
+        notes = []
+        for i, mem in enumerate(ctx.members):
+            if mem is None or not np.any(g_all[i]):
+                continue
+            p, a, x, z, s = mem
+            active = np.zeros(canon.m, dtype=bool)
+            active[:nz] = True
+            active[nz : nz + nn] = z[nz : nz + nn] > s[nz : nz + nn]
+            idx = np.flatnonzero(active)
+            a_act = a[idx]
+            u, v, kres = _solve_kkt(p, sp.csc_matrix(a_act), g_all[i])
+            if kres > 1e-8:
+                notes.append(f"member {i}: singular KKT system (residual {kres:.1e}); the gradient "
+                             "is that of the regularised system")
+            gq[i, :-1] = -u
+            # dL/dA'_𝒜 = −(z uᵀ + v xᵀ) on A's structure; dL/db'_𝒜 = v
+            zf = np.zeros(canon.m)
+            vf = np.zeros(canon.m)
+            zf[idx] = z[idx]
+            vf[idx] = v
+            rows = canon.A_indices[: canon._b_start]
+            cols = np.repeat(np.arange(canon.n), np.diff(canon.A_indptr[: canon.n + 1]))
+            gad = -(zf[rows] * u[cols] + vf[rows] * x[cols])
+            # the values are those of cvxpy's A = −A'
+            ga[i, : canon._b_start] = -gad
+            ga[i, canon._b_start :] = vf[canon.b_rows]
+            if gp is not None:
+                pr = canon.P_indices
+                pc = np.repeat(np.arange(canon.n), np.diff(canon.P_indptr))
+                gp[i] = -0.5 * (u[pr] * x[pc] + x[pr] * u[pc])
+        ctx.backend.last_backward_notes = notes
+        ref = gx
+        return (None if gp is None else torch.from_numpy(gp).to(ref), torch.from_numpy(gq).to(ref),
+                torch.from_numpy(ga).to(ref), None, None)
+
+
+class QPBackend(LayerBackend):
+    """LP/QP problems: Clarabel in QP form, exact active-set KKT adjoint, residual-checked ``ok``.
+
+    ``solver_args`` are Clarabel settings (e.g. ``max_iter``, ``tol_gap_rel``) plus
+    ``residual_tol``; the backend defaults are :data:`DEFAULT_CLARABEL_ARGS`.
+    """
+
+    name = "qp"
+
+    def __init__(self, problem: cp.Problem, parameters: Sequence[cp.Parameter],
+                 variables: Sequence[cp.Variable], solver_args: dict[str, Any] | None = None,
+                 residual_tol: float = DEFAULT_RESIDUAL_TOL, smoothing: float = 0.0) -> None:
+        super().__init__(problem, parameters, variables, solver_args, residual_tol)
+        if smoothing < 0 or not np.isfinite(smoothing):
+            raise ValueError(f"smoothing must be a finite number >= 0, got {smoothing}")
+        self.smoothing = float(smoothing)
+        self.canon = CanonicalProblem(problem, parameters, variables, quad_obj=True)
+        if not self.canon.dims.is_qp:
+            raise SolverFailure("the 'qp' backend takes LP/QP problems only; this problem has "
+                                "second-order cones (use backend='conic')")
+        clarabel_settings({**DEFAULT_CLARABEL_ARGS, **self._backend_args(self.solver_args)})
+        self.last_reasons: list[str] = []
+        self.last_backward_notes: list[str] = []
+
+    @staticmethod
+    def _backend_args(args: dict[str, Any]) -> dict[str, Any]:
+        return {k: v for k, v in args.items() if k != "residual_tol"}
+
+    def solve(self, tensors: Sequence[torch.Tensor],
+              solver_args: dict[str, Any]) -> BackendOutput:
+        args = {**self.solver_args, **solver_args}
+        p, q, a = self.canon.data(tensors)
+        x, ok = _QPSolve.apply(p, q, a, self, args)
+        value = self.canon.value(p, q, torch.nan_to_num(x))
+        if self.smoothing:
+            value = value + self.canon.sense * 0.5 * self.smoothing * (torch.nan_to_num(x) ** 2).sum(1)
+        value = torch.where(ok, value, torch.full_like(value, float("nan")))
+        return BackendOutput(self.canon.recover(x), value, ok, list(self.last_reasons))
