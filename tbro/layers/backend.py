@@ -79,9 +79,11 @@ _SOLVER_ERRORS = (diffcp.SolverError, cp.error.SolverError, ArithmeticError, Run
 class CvxpyLayersBackend(LayerBackend):
     """The reference backend: cvxpylayers (diffcp's implicit differentiation of the cone program).
 
-    The optimal value is returned through an epigraph variable. ``ok`` checks that the solver
-    did not fail and that the returned point satisfies every constraint to ``residual_tol``
-    (relative); optimality is not certified (no duals are returned by cvxpylayers).
+    The optimal value is returned through an epigraph variable. cvxpylayers returns no dual
+    variables, so ``ok`` checks that the solver did not fail, that the returned point satisfies
+    every constraint to ``residual_tol`` (relative), and that its objective agrees to
+    ``residual_tol`` (relative) with an independent, residual-certified solve of the same member
+    (the ``"qp"`` or ``"conic"`` backend, without gradients).
     """
 
     name = "cvxpylayers"
@@ -105,13 +107,29 @@ class CvxpyLayersBackend(LayerBackend):
                         and v.id != self._tau.id]
         self.layer = CvxpyLayer(self.epi, parameters=self.parameters,
                                 variables=[*self.variables, *self._others, self._tau])
+        self._certifier: LayerBackend | None = None
+
+    def _certify(self, tensors: Sequence[torch.Tensor]) -> BackendOutput:
+        if self._certifier is None:
+            from tbro.layers.canonical import CanonicalProblem
+
+            qp = CanonicalProblem(self.problem, self.parameters, self.variables).dims.is_qp
+            cls = BACKENDS["qp" if qp else "conic"]
+            self._certifier = cls(self.problem, self.parameters, self.variables,
+                                  residual_tol=self.residual_tol)
+        with torch.no_grad():
+            return self._certifier.solve([t.detach() for t in tensors], {})
 
     def _primal_violation(self, values: list[np.ndarray], member: int) -> float:
         for p, v in zip(self.parameters, self._param_values, strict=True):
             p.value = v[member]
-        for var, v in zip([*self.variables, *self._others, self._tau], values, strict=True):
-            var.value = v[member]
         worst = 0.0
+        for var, v in zip([*self.variables, *self._others, self._tau], values, strict=True):
+            val = np.asarray(v[member], dtype=float).reshape(var.shape)
+            proj = np.asarray(var.project(val), dtype=float)  # nonneg=True etc. hold exactly
+            worst = max(worst, float(np.abs(val - proj).max(initial=0.0))
+                        / (1.0 + float(np.abs(val).max(initial=0.0))))
+            var.value = proj
         for c in self.epi.constraints:
             viol = np.asarray(c.violation(), dtype=float)
             scale = 1.0 + max(float(np.abs(np.asarray(a.value, dtype=float)).max())
@@ -142,6 +160,20 @@ class CvxpyLayersBackend(LayerBackend):
             if viol > tol:
                 ok[i] = False
                 reasons.append(f"member {i}: primal residual {viol:.2e} > tol {tol:.1e}")
+        if bool(ok.any()):
+            cert = self._certify(tensors)
+            v = outs[-1].detach()
+            for i in torch.nonzero(ok).flatten().tolist():
+                if not bool(cert.ok[i]):
+                    ok[i] = False
+                    reasons.append(f"member {i}: no certified reference solve to compare with")
+                    continue
+                gap = abs(float(v[i]) - float(cert.value[i])) / (1.0 + abs(float(cert.value[i])))
+                if gap > tol:
+                    ok[i] = False
+                    reasons.append(f"member {i}: objective {float(v[i]):.6g} differs from the "
+                                   f"certified optimum {float(cert.value[i]):.6g} (rel {gap:.1e} "
+                                   f"> tol {tol:.1e})")
         k = len(self.variables)
         nanmask = (~ok).view(-1, 1)
         sol = tuple(torch.where(nanmask.view(-1, *([1] * (o.ndim - 1))), torch.nan, o)

@@ -13,6 +13,7 @@ with ``A' = −A``, ``b' = b``.
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -75,7 +76,12 @@ class CanonicalProblem:
         self.quad_obj = quad_obj
         solver = cp.CLARABEL if quad_obj else cp.SCS
         opts = None if quad_obj else {"use_quad_obj": False}
-        data, chain, _ = problem.get_problem_data(solver=solver, solver_opts=opts)
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            data, chain, _ = problem.get_problem_data(solver=solver, solver_opts=opts)
+        if any("not DPP" in str(w.message) for w in caught):
+            raise ValueError("problem is not DPP under cvxpy's canonicalisation (e.g. a parameter "
+                             "inside a quadratic form); rewrite it so parameters enter affinely")
         pp = data[cp.settings.PARAM_PROB]
         dims = data["dims"]
         if dims.exp or dims.psd or dims.p3d or getattr(dims, "pnd", None):

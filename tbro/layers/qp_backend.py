@@ -82,18 +82,32 @@ def _solve_kkt(p: sp.csc_matrix, a_act: sp.csc_matrix, g: np.ndarray, refine: in
     kkt = sp.bmat([[p, a_act.T], [a_act, None]], format="csc") if k else sp.csc_matrix(p)
     rhs = np.concatenate([g, np.zeros(k)])
     scale = max(1.0, float(abs(kkt).max()) if kkt.nnz else 1.0)
-    delta = 1e-9 * scale
-    reg = sp.diags(np.concatenate([np.full(n, delta), np.full(k, -delta)]), format="csc")
-    solver = qdldl.Solver((kkt + reg).tocsc())
-    sol = solver.solve(rhs)
     norm = 1.0 + float(np.abs(rhs).max())
-    res = np.inf
-    for _ in range(refine):
-        r = rhs - kkt @ sol
-        res = float(np.abs(r).max()) / norm
-        if res < 1e-13:
+    best, best_res = None, np.inf
+    for rel_delta in (1e-9, 1e-7, 1e-5):
+        delta = rel_delta * scale
+        reg = sp.diags(np.concatenate([np.full(n, delta), np.full(k, -delta)]), format="csc")
+        try:
+            solver = qdldl.Solver((kkt + reg).tocsc())
+        except RuntimeError:  # a zero pivot: retry with a larger regularisation
+            continue
+        sol = solver.solve(rhs)
+        res = np.inf
+        for _ in range(refine):
+            r = rhs - kkt @ sol
+            res = float(np.abs(r).max()) / norm
+            if res < 1e-13:
+                break
+            sol = sol + solver.solve(r)
+        res = float(np.abs(rhs - kkt @ sol).max()) / norm
+        if res < best_res:
+            best, best_res = sol, res
+        if res < 1e-10:
             break
-        sol = sol + solver.solve(r)
+    if best is None:  # last resort for tiny or pathological systems: dense least squares
+        best = np.linalg.lstsq(kkt.toarray(), rhs, rcond=None)[0]
+        best_res = float(np.abs(rhs - kkt @ best).max()) / norm
+    sol, res = best, best_res
     return sol[:n], sol[n:], res
 
 

@@ -7,7 +7,6 @@ import torch
 
 from tbro import BoxSet, RobustLayer, robust_counterpart
 
-TIGHT = {"eps_abs": 1e-10, "eps_rel": 1e-10, "max_iters": 100000}
 
 
 def _box_layer(n=4):
@@ -16,7 +15,7 @@ def _box_layer(n=4):
     a = cp.Parameter(n, name="a")
     nominal = cp.Problem(cp.Minimize(u @ x + 0.5 * cp.sum_squares(x - a)), [cp.sum(x) == 1])
     rp = robust_counterpart(nominal, u, BoxSet(n))
-    return RobustLayer.from_robust(rp, variables=[x], solver_args=TIGHT), rp
+    return RobustLayer.from_robust(rp, variables=[x]), rp
 
 
 def _inputs(seed=0, n=4, batch=None):
@@ -95,9 +94,12 @@ def test_infeasible_member_is_nan_and_masked():
 def test_solver_args_per_call_are_used():
     layer, _ = _box_layer()
     c, r, a = _inputs(seed=2)
-    loose = layer(c, r, a, solver_args={"eps_abs": 1e-1, "eps_rel": 1e-1, "max_iters": 2})
-    tight = layer(c, r, a)
-    assert float((loose.solution[0] - tight.solution[0]).abs().max()) > 1e-6
+    assert layer.backend_name == "qp"
+    starved = layer(c, r, a, solver_args={"max_iter": 1})  # Clarabel cannot finish in 1 step
+    assert not bool(starved.ok) and "member 0" in layer.last_failures[0]
+    assert bool(layer(c, r, a).ok)
+    with pytest.raises(ValueError, match="unknown Clarabel setting 'eps_abs'"):
+        layer(c, r, a, solver_args={"eps_abs": 1e-3})
 
 
 def test_bad_inputs_name_the_parameter():
@@ -128,16 +130,38 @@ def test_unbatched_value_is_scalar():
     assert np.isfinite(float(res.value))
 
 
-def test_other_solve_method_drops_scs_defaults_and_no_grad_path_accepts_mode():
-    layer, _ = _box_layer()
+def test_every_backend_agrees_and_cvxpylayers_solve_only_path_accepts_mode():
+    layer, rp = _box_layer()
     c, r, a = _inputs(seed=4)
     ref = layer(c, r, a)
-    clar = RobustLayer(layer.problem, layer.parameters_, layer.variables_,
-                       solver_args={"solve_method": "Clarabel"})
-    out = clar(c, r, a)
-    assert torch.allclose(out.solution[0], ref.solution[0], atol=2e-4)
-    per_call = layer(c, r, a, solver_args={"solve_method": "Clarabel"})
-    assert torch.allclose(per_call.solution[0], ref.solution[0], atol=2e-4)
+    for backend, args in (("conic", {}), ("conic", {"solve_method": "SCS"}),
+                          ("cvxpylayers", {}),
+                          ("cvxpylayers", {"solve_method": "Clarabel", "tol_gap_abs": 1e-10,
+                                           "tol_gap_rel": 1e-10, "tol_feas": 1e-10})):
+        other = RobustLayer.from_robust(rp, variables=[layer.variables_[0]], backend=backend,
+                                        solver_args=args)
+        out = other(c, r, a)
+        assert bool(out.ok), (backend, args, other.last_failures)
+        assert torch.allclose(out.solution[0], ref.solution[0], atol=1e-5), (backend, args)
+        assert float(out.value) == pytest.approx(float(ref.value), abs=1e-5)
+    clp = RobustLayer.from_robust(rp, variables=[layer.variables_[0]], backend="cvxpylayers")
     with torch.no_grad():
-        dense = layer(c, r, a, solver_args={"mode": "dense"})
-    assert torch.allclose(dense.solution[0], ref.solution[0], atol=2e-4)
+        dense = clp(c, r, a, solver_args={"mode": "dense"})
+    assert torch.allclose(dense.solution[0], ref.solution[0], atol=1e-5)
+
+
+def test_auto_backend_picks_qp_for_qps_and_conic_for_socps():
+    layer, _ = _box_layer()
+    assert layer.backend_name == "qp"
+    x = cp.Variable(3)
+    p = cp.Parameter(3)
+    soc = cp.Problem(cp.Minimize(p @ x + cp.norm(x, 2)), [x >= -1, x <= 1])
+    assert RobustLayer(soc, [p], [x]).backend_name == "conic"
+    with pytest.raises(ValueError, match="second-order cones"):
+        RobustLayer(soc, [p], [x], backend="qp")
+    with pytest.raises(ValueError, match="smoothing"):
+        RobustLayer(soc, [p], [x], backend="conic", smoothing=0.1)
+    with pytest.raises(ValueError, match="mode='dense' only"):
+        RobustLayer(soc, [p], [x], backend="conic", solver_args={"mode": "lsqr"})
+    with pytest.raises(ValueError, match="residual_tol"):
+        RobustLayer(soc, [p], [x], residual_tol=0.0)

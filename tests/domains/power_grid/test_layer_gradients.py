@@ -1,0 +1,62 @@
+"""Gradients of the real robust layers (storage box / ellipsoid / PICNN, feeder box / PICNN) from
+the default backend equal central finite differences and cvxpylayers' exact dense reference.
+
+Directions: straight lines in (centre, radius) / (mean, L), and for PICNN sets the network's
+input and level (see ``LayerCase.path``). Measured with ``python benchmarks/layer_speed.py``'s
+accuracy table: QP cases agree with FD to ≤ 1e-6; the SOCP (ellipsoid) case's FD is limited to
+≈ 2e-3 by the conic solve's accuracy, so there the dense reference is the check (≤ 1e-5).
+
+Seeds: the feeder PICNN case uses seed 3. At seeds 0 and 1 a random PICNN lift puts a member
+next to an active-set change (one inequality with dual ≈ slack ≈ 1e-4): there our KKT adjoint
+and diffcp's dense adjoint agree with each other (−16.6706 vs −16.6706) while central FD gives
+−16.37 — the derivative is exact at the point, the function bends sharply within the FD step.
+"""
+
+import pytest
+import torch
+
+from domains.power_grid.layer_cases import CASES
+
+QP_CASES = ["storage_box", "storage_picnn", "grid_box", "grid_picnn"]
+
+
+def _directional(case, layer):
+    e = torch.zeros((), dtype=torch.float64, requires_grad=True)
+    out = layer(*case.path(e))
+    assert out.ok.all(), layer.last_failures
+    (g,) = torch.autograd.grad(case.loss(out), [e])
+    return float(g)
+
+
+def _fd(case, layer, h):
+    with torch.no_grad():
+        return (float(case.loss(layer(*case.path(h)))) - float(case.loss(layer(*case.path(-h))))) / (
+            2 * h)
+
+
+@pytest.mark.parametrize("name", QP_CASES)
+def test_qp_layer_gradient_equals_finite_differences(name):
+    case = CASES[name](batch=3, seed=3 if name == "grid_picnn" else 0)
+    layer = case.build()
+    assert layer.backend_name == "qp"
+    an = _directional(case, layer)
+    fd = _fd(case, layer, 1e-5)
+    assert abs(an) > 1e-2  # an informative direction
+    assert an == pytest.approx(fd, rel=1e-4)
+
+
+@pytest.mark.parametrize("name", [*QP_CASES, "storage_ellipsoid"])
+def test_default_backend_equals_the_dense_cvxpylayers_reference(name):
+    case = CASES[name](batch=2, seed=1)
+    default, ref = case.build(), case.build(backend="cvxpylayers")
+    out, out_r = default(*case.inputs), ref(*case.inputs)
+    assert out.ok.all() and out_r.ok.all(), (default.last_failures, ref.last_failures)
+    assert torch.allclose(out.value, out_r.value, rtol=1e-6, atol=1e-6)
+    assert _directional(case, default) == pytest.approx(_directional(case, ref), rel=1e-4)
+
+
+def test_ellipsoid_layer_gradient_within_the_fd_limit_of_the_conic_solve():
+    case = CASES["storage_ellipsoid"](batch=3, seed=0)
+    layer = case.build()
+    assert layer.backend_name == "conic"
+    assert _directional(case, layer) == pytest.approx(_fd(case, layer, 1e-3), rel=5e-3)

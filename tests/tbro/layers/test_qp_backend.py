@@ -1,0 +1,129 @@
+"""The QP-form backend: exact values, KKT-adjoint gradients = finite differences and = the
+cvxpylayers dense reference, quadratic forms with off-diagonal terms, LP smoothing."""
+
+import cvxpy as cp
+import numpy as np
+import pytest
+import torch
+
+from tbro import BoxSet, PICNNSet, RobustLayer, robust_counterpart
+
+
+def _qp(n=6, m=4, seed=0):
+    """A QP with a box-robust objective, a general quadratic form, equalities and active bounds."""
+    rng = np.random.default_rng(seed)
+    x = cp.Variable(n)
+    u, a = cp.Parameter(n, name="u"), cp.Parameter(n, name="a")
+    g_mat, h = cp.Parameter((m, n), name="G"), cp.Parameter(m, name="h")
+    m_half = rng.normal(size=(n, n))
+    q_mat = m_half @ m_half.T / n + 0.1 * np.eye(n)  # off-diagonal entries
+    prob = cp.Problem(cp.Minimize(u @ x + 0.5 * cp.quad_form(x, q_mat) - a @ x),
+                      [g_mat @ x <= h, cp.sum(x) == 1, x >= -0.3, x <= 0.8])
+    rp = robust_counterpart(prob, u, BoxSet(n))
+    return rp, x, q_mat
+
+
+def _inputs(n=6, m=4, batch=3, seed=1):
+    g = torch.Generator().manual_seed(seed)
+    c = torch.randn(batch, n, generator=g, dtype=torch.float64)
+    r = 0.1 + torch.rand(batch, n, generator=g, dtype=torch.float64)
+    a = torch.randn(batch, n, generator=g, dtype=torch.float64)
+    gm = torch.randn(batch, m, n, generator=g, dtype=torch.float64)
+    h = 0.2 + torch.rand(batch, m, generator=g, dtype=torch.float64)
+    return c, r, a, gm, h
+
+
+def test_value_equals_cvxpy_including_off_diagonal_quadratic_forms():
+    rp, x, _ = _qp()
+    layer = RobustLayer.from_robust(rp, variables=[x])
+    assert layer.backend_name == "qp"
+    ins = _inputs()
+    out = layer(*ins)
+    assert out.ok.all()
+    for i in range(3):
+        for p, t in zip(rp.parameters, ins, strict=True):
+            p.value = t[i].numpy()
+        rp.problem.solve(solver=cp.CLARABEL)
+        assert float(out.value[i]) == pytest.approx(rp.problem.value, rel=1e-7, abs=1e-8)
+        assert np.allclose(out.solution[0][i].numpy(), x.value, atol=1e-6)
+
+
+def test_gradients_equal_central_finite_differences_and_the_dense_reference():
+    rp, x, _ = _qp()
+    ins = _inputs()
+    w = torch.randn(3, 6, generator=torch.Generator().manual_seed(9), dtype=torch.float64)
+    qp = RobustLayer.from_robust(rp, variables=[x])
+    ref = RobustLayer.from_robust(rp, variables=[x], backend="cvxpylayers")
+
+    def loss(layer, *t):
+        out = layer(*t)
+        assert out.ok.all(), layer.last_failures
+        return out.value.sum() + (w * out.solution[0]).sum()
+
+    leaves = [t.clone().requires_grad_(True) for t in ins]
+    grads = torch.autograd.grad(loss(qp, *leaves), leaves)
+    leaves_r = [t.clone().requires_grad_(True) for t in ins]
+    grads_r = torch.autograd.grad(loss(ref, *leaves_r), leaves_r)
+    for g, gr in zip(grads, grads_r, strict=True):
+        assert torch.allclose(g, gr, rtol=1e-4, atol=1e-5)
+    # some constraints are active, else the test would not exercise the active set
+    sol = qp(*ins).solution[0]
+    assert bool(((sol - 0.8).abs() < 1e-7).any() | ((sol + 0.3).abs() < 1e-7).any())
+    gen = torch.Generator().manual_seed(4)
+    h = 1e-6
+    for _ in range(4):
+        dirs = [torch.randn(t.shape, generator=gen, dtype=torch.float64) for t in ins]
+        dirs[1] = dirs[1] * 0.05  # keep the radius positive
+        with torch.no_grad():
+            fd = (loss(qp, *[t + h * d for t, d in zip(ins, dirs, strict=True)])
+                  - loss(qp, *[t - h * d for t, d in zip(ins, dirs, strict=True)])) / (2 * h)
+        an = sum((g * d).sum() for g, d in zip(grads, dirs, strict=True))
+        assert float(an) == pytest.approx(float(fd), rel=1e-5, abs=1e-6)
+
+
+def test_lp_smoothing_converges_to_the_lp_and_gives_informative_gradients():
+    n = 5
+    x, c = cp.Variable(n), cp.Parameter(n)
+    lp = cp.Problem(cp.Minimize(c @ x), [cp.sum(x) == 1, x >= 0])
+    cv = torch.tensor([[0.3, 0.1, 0.5, 0.2, 0.4]], dtype=torch.float64)
+    exact = RobustLayer(lp, [c], [x])(cv)
+    assert float(exact.value[0]) == pytest.approx(0.1, abs=1e-8)
+    gaps = []
+    for rho in (1e-1, 1e-2, 1e-3):
+        out = RobustLayer(lp, [c], [x], smoothing=rho)(cv)
+        gaps.append(abs(float(out.value[0]) - 0.1))
+    assert gaps[0] > gaps[1] > gaps[2] and gaps[2] < 1e-3
+    # the smoothed solution map has non-zero gradients that match finite differences
+    layer = RobustLayer(lp, [c], [x], smoothing=0.5)
+    w = torch.tensor([1.0, -2.0, 0.5, 0.0, 1.5], dtype=torch.float64)
+    cc = cv.clone().requires_grad_(True)
+    (layer(cc).solution[0][0] @ w).backward()
+    assert cc.grad.abs().max() > 1e-2
+    h = 1e-6
+    for i in range(n):
+        e = torch.zeros_like(cv)
+        e[0, i] = h
+        with torch.no_grad():
+            fd = (layer(cv + e).solution[0][0] @ w - layer(cv - e).solution[0][0] @ w) / (2 * h)
+        assert float(cc.grad[0, i]) == pytest.approx(float(fd), rel=1e-5, abs=1e-7)
+    with pytest.raises(ValueError, match="smoothing"):
+        RobustLayer(lp, [c], [x], smoothing=-1.0)
+
+
+def test_degenerate_lp_backward_does_not_crash_and_matches_a_one_sided_derivative():
+    # a PICNN-like polyhedral set with redundant rows: degenerate duals
+    n = 3
+    z, u = cp.Variable(n), cp.Parameter(n)
+    nominal = cp.Problem(cp.Minimize(u @ z + cp.sum_squares(z)), [z >= -1, z <= 1])
+    uset = PICNNSet(n, 2 * n + 2, 0, lower=-5.0, upper=5.0)
+    rp = robust_counterpart(nominal, u, uset)
+    eye = np.eye(n)
+    a_mat = np.vstack([eye, -eye, np.ones((1, n)), np.ones((1, n))])  # a duplicated row
+    b = np.concatenate([np.ones(n), np.ones(n), [1.0, 1.0]])
+    layer = RobustLayer.from_robust(rp, variables=[z])
+    at = torch.tensor(a_mat)[None].requires_grad_(True)
+    bt = torch.tensor(b)[None].requires_grad_(True)
+    out = layer(at, bt)
+    assert bool(out.ok[0])
+    out.value.sum().backward()
+    assert torch.isfinite(at.grad).all() and torch.isfinite(bt.grad).all()
