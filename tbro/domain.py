@@ -14,7 +14,13 @@ import pandas as pd
 import torch
 
 from tbro.config import from_dict, to_dict
-from tbro.io import atomic_torch_save, atomic_write_csv, atomic_write_json, atomic_write_text
+from tbro.io import (
+    atomic_torch_save,
+    atomic_write_csv,
+    atomic_write_json,
+    atomic_write_text,
+    load_checkpoint,
+)
 from tbro.layers import LayerResult
 from tbro.predictors import SetPredictor
 from tbro.training import E2ETrainer, ETOTrainer, TrainConfig, evaluate
@@ -196,7 +202,7 @@ class SupervisedDomain(Domain):
         model = self.make_predictor(kind)
         path = run_dir / "models" / f"eto_{kind}_seed{seed}.pt"
         if path.exists():
-            model.load_state_dict(torch.load(path, weights_only=False))
+            model.load_state_dict(load_checkpoint(path))
             model.eval()
             return model
         cfg = self.train_config("eto", seed, self.config.alphas[0])
@@ -213,7 +219,7 @@ class SupervisedDomain(Domain):
         model = copy.deepcopy(eto)
         path = run_dir / "models" / f"{method}_{kind}_a{alpha}_seed{seed}.pt"
         if path.exists():
-            model.load_state_dict(torch.load(path, weights_only=False))
+            model.load_state_dict(load_checkpoint(path))
             model.eval()
             return model, math.nan
         t0 = time.perf_counter()

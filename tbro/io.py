@@ -6,6 +6,7 @@ import csv
 import json
 import math
 import os
+import pickle
 import tempfile
 from collections.abc import Iterable, Mapping
 from pathlib import Path
@@ -82,13 +83,39 @@ def atomic_write_csv(path: str | Path, rows: Iterable[Mapping[str, Any]] | Any) 
     return path
 
 
+def plain(obj: Any) -> Any:
+    """``obj`` with numpy scalars / arrays turned into Python numbers / tensors, recursively, so
+    that it loads with ``torch.load(..., weights_only=True)`` (no pickled objects)."""
+    if isinstance(obj, dict):
+        return {k: plain(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        out = [plain(v) for v in obj]
+        return out if isinstance(obj, list) else tuple(out)
+    if isinstance(obj, np.generic):
+        return obj.item()
+    if isinstance(obj, np.ndarray):
+        return torch.from_numpy(obj.copy())
+    return obj
+
+
+def load_checkpoint(path: str | Path, map_location: str = "cpu") -> Any:
+    """``torch.load`` with ``weights_only=True``: a file carrying pickled objects is refused
+    (opening a run folder from elsewhere must not execute code)."""
+    try:
+        return torch.load(path, map_location=map_location, weights_only=True)
+    except pickle.UnpicklingError as exc:
+        raise ValueError(f"{path}: refusing to load a checkpoint that carries pickled objects "
+                         f"(weights_only=True): {exc}") from exc
+
+
 def atomic_torch_save(obj: Any, path: str | Path) -> Path:
-    """``torch.save`` through a temporary file and an atomic rename (safe checkpoints)."""
+    """``torch.save`` through a temporary file and an atomic rename (safe checkpoints); the
+    object is made :func:`plain` so that :func:`load_checkpoint` can read it back."""
     path = Path(path)
     fd, tmp = _tmp_beside(path)
     os.close(fd)
     try:
-        torch.save(obj, tmp)
+        torch.save(plain(obj), tmp)
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)

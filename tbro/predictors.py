@@ -162,7 +162,13 @@ class PICNNPredictor(SetPredictor):
         self.mean = nn.Linear(feat_dim, n)
         self.picnn = PICNN(feat_dim, n, hidden=hidden, n_layers=n_layers,
                            y_in_output=y_in_output, eps=eps)
-        self.lower, self.upper = lower, upper
+        if not self.picnn.compact_sublevel_sets and (lower is None or upper is None):
+            raise ValueError("PICNNPredictor: with eps = 0 or y_in_output=True the sets can be "
+                             "unbounded; give both lower and upper bounds")
+        self.lower = None if lower is None else np.broadcast_to(np.asarray(lower, float), (n,)).copy()
+        self.upper = None if upper is None else np.broadcast_to(np.asarray(upper, float), (n,)).copy()
+        if self.lower is not None and self.upper is not None and (self.lower > self.upper).any():
+            raise ValueError("PICNNPredictor: lower must not exceed upper")
         self.n_perturb, self.delta = int(n_perturb), float(delta)
         self.guard_fired = 0
 
@@ -194,19 +200,28 @@ class PICNNPredictor(SetPredictor):
         B = f.shape[0]
         q = torch.as_tensor(q, dtype=f.dtype)
         q = q.expand(B) if q.ndim == 0 else q
-        # guard: the set is non-empty if the centre (y' = 0) is inside; else lift q to min g + δ
+        # guard: the set (∩ bounds) is non-empty if the centre y' = 0, i.e. y = μ, is inside both;
+        # else lift q to the bounded minimum of g plus δ (one LP per such member)
         g0 = self.picnn(f, torch.zeros_like(mu))
         need = (g0 > q).detach()
+        if self.lower is not None:
+            need = need | (mu.detach() < torch.as_tensor(self.lower, dtype=mu.dtype)).any(-1)
+        if self.upper is not None:
+            need = need | (mu.detach() > torch.as_tensor(self.upper, dtype=mu.dtype)).any(-1)
         if bool(need.any()):
-            # unbounded min over y' (the bounds move with μ); a lower bound on the bounded min
-            mins = self.picnn.min_score(f[need].detach())
             q_eff = q.clone()
-            q_eff[need] = torch.maximum(q[need], mins.to(f.dtype) + self.delta)
+            m = mu.detach().double().numpy()
+            for i in torch.nonzero(need).flatten().tolist():
+                lo = None if self.lower is None else self.lower - m[i]
+                up = None if self.upper is None else self.upper - m[i]
+                mins = self.picnn.min_score(f[i : i + 1].detach(), lo, up)
+                q_eff[i] = torch.maximum(q[i], mins[0].to(f.dtype) + self.delta)
             fired = int((q_eff > q).sum())
             if fired:
                 self.guard_fired += fired
                 warnings.warn(f"PICNN non-emptiness guard fired for {fired} of {B} sets "
-                              "(q raised to min g + delta)", RuntimeWarning, stacklevel=2)
+                              "(q raised to the bounded min g + delta)", RuntimeWarning,
+                              stacklevel=2)
             q = q_eff
         lift = self.picnn.lift(f, q)
         # shift y' = y − μ:  A_y (y − μ) + A_s s ≤ b  ⇔  A_y y + A_s s ≤ b + A_y μ
@@ -219,7 +234,8 @@ class PICNNPredictor(SetPredictor):
 
     def make_set(self) -> PICNNSet:
         n_aux = self.picnn.n_layers * self.picnn.hidden + (self.n if self.picnn.eps > 0 else 0)
-        return PICNNSet(self.n, self.n_rows(), n_aux, lower=self.lower, upper=self.upper)
+        return PICNNSet(self.n, self.n_rows(), n_aux, lower=self.lower, upper=self.upper,
+                        compact=self.picnn.compact_sublevel_sets)
 
 
 PREDICTORS: dict[str, type[SetPredictor]] = {

@@ -9,12 +9,16 @@ additive term affinely — ``f = f₀(x) + z(x)ᵀu`` with ``z`` affine in ``x``
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import cvxpy as cp
 import numpy as np
 from cvxpy.atoms.affine.add_expr import AddExpression
 from cvxpy.atoms.affine.binary_operators import MulExpression, multiply
+from cvxpy.atoms.affine.hstack import Hstack
+from cvxpy.atoms.affine.reshape import reshape as Reshape
+from cvxpy.atoms.affine.sum import Sum
 from cvxpy.atoms.affine.unary_operators import NegExpression
 from cvxpy.constraints.nonpos import Inequality, NonNeg, NonPos
 from cvxpy.expressions.expression import Expression
@@ -50,17 +54,41 @@ def _is_constant_scalar(e: Expression) -> bool:
 
 
 def split_terms(expr: Expression) -> list[Expression]:
-    """Split a sum into its additive terms (through negation and constant scalar factors)."""
+    """Split a sum into its additive terms (through negation, constant scalar factors, and
+    ``sum(...)`` of a vector sum, of an ``hstack`` or of a reshaped scalar)."""
     if isinstance(expr, AddExpression):
         return [t for a in expr.args for t in split_terms(a)]
     if isinstance(expr, NegExpression):
         return [-t for t in split_terms(expr.args[0])]
+    if isinstance(expr, Sum) and expr.axis is None:
+        return _split_sum(expr)
     if isinstance(expr, (MulExpression, multiply)) and len(expr.args) == 2:
         a, b = expr.args
-        if _is_constant_scalar(a) and isinstance(b, (AddExpression, NegExpression)):
+        if _is_constant_scalar(a) and isinstance(b, (AddExpression, NegExpression, Sum)):
             return [a * t for t in split_terms(b)]
-        if _is_constant_scalar(b) and isinstance(a, (AddExpression, NegExpression)):
+        if _is_constant_scalar(b) and isinstance(a, (AddExpression, NegExpression, Sum)):
             return [t * b for t in split_terms(a)]
+    return [expr]
+
+
+def _split_sum(expr: Sum) -> list[Expression]:
+    inner = expr.args[0]
+    if inner.size == 1:
+        return split_terms(inner)
+    if isinstance(inner, Hstack):
+        return [t for a in inner.args for t in split_terms(cp.sum(a))]
+    if isinstance(inner, Reshape):
+        return split_terms(cp.sum(inner.args[0]))
+    if isinstance(inner, (AddExpression, NegExpression)):
+        out: list[Expression] = []
+        for t in split_terms(inner):
+            if t.size == inner.size:
+                out += split_terms(cp.sum(t)) if isinstance(t, (Hstack, Reshape)) else [cp.sum(t)]
+            elif t.size == 1:  # a scalar broadcast over the vector
+                out.append(inner.size * t)
+            else:
+                return [expr]
+        return out
     return [expr]
 
 
@@ -102,7 +130,11 @@ def linear_coefficient(term: Expression, u: cp.Parameter) -> tuple[Expression, E
 
 @dataclass
 class RobustProblem:
-    """The robust counterpart of ``nominal`` over ``uset`` (a plain, DPP cvxpy problem)."""
+    """The robust counterpart of ``nominal`` over ``uset`` (a plain, DPP cvxpy problem).
+
+    With several uncertain parameters, ``uncertains`` / ``usets`` list them all (``uncertain`` /
+    ``uset`` are the first) and the uncertainty set is their product.
+    """
 
     nominal: cp.Problem
     uncertain: cp.Parameter
@@ -110,19 +142,27 @@ class RobustProblem:
     problem: cp.Problem
     n_occurrences: int
     notes: list[str] = field(default_factory=list)
+    uncertains: tuple[cp.Parameter, ...] = ()
+    usets: tuple[UncertaintySet, ...] = ()
+
+    def __post_init__(self) -> None:
+        if not self.uncertains:
+            self.uncertains, self.usets = (self.uncertain,), (self.uset,)
 
     @property
     def parameters(self) -> list[cp.Parameter]:
-        """The set's parameters first, then the nominal problem's other parameters."""
-        set_ids = {p.id for p in self.uset.parameters}
-        others = [p for p in self.nominal.parameters()
-                  if p.id != self.uncertain.id and p.id not in set_ids]
-        return list(self.uset.parameters) + others
+        """The sets' parameters first (in order), then the nominal problem's other parameters."""
+        set_params = [p for s in self.usets for p in s.parameters]
+        skip = {p.id for p in set_params} | {u.id for u in self.uncertains}
+        others = [p for p in self.nominal.parameters() if p.id not in skip]
+        return set_params + others
 
     def show(self) -> str:
         """A readable listing of the reformulated problem (for debugging and hand checks)."""
-        lines = [f"robust counterpart of '{self.uncertain.name()}' over {self.uset!r} "
-                 f"({self.n_occurrences} occurrence(s) replaced by the support function)",
+        names = ", ".join(f"'{u.name()}' over {s!r}" for u, s in zip(self.uncertains, self.usets,
+                                                                        strict=True))
+        lines = [f"robust counterpart of {names} "
+                 f"({self.n_occurrences} occurrence(s) replaced by support functions)",
                  str(self.problem)]
         lines += [f"note: {n}" for n in self.notes]
         return "\n".join(lines)
@@ -131,15 +171,37 @@ class RobustProblem:
         return self.show()
 
 
-def robust_counterpart(problem: cp.Problem, uncertain: cp.Parameter,
-                       uset: UncertaintySet) -> RobustProblem:
+def robust_counterpart(problem: cp.Problem,
+                       uncertain: cp.Parameter | Sequence[cp.Parameter],
+                       uset: UncertaintySet | Sequence[UncertaintySet]) -> RobustProblem:
     """Build the exact robust counterpart of ``problem`` for ``uncertain ∈ uset``.
 
     ``uncertain`` may appear affinely in the objective (the worst case is taken: max for a
     Minimize problem, min for Maximize) and in inequality constraints (required for every u in
     the set). Equality constraints or non-affine occurrences are refused with an error naming
-    the expression.
+    the expression. Several uncertain parameters (lists of equal length) range over the product
+    of their sets; since the support function of a product is the sum of the supports, they are
+    robustified one after the other, exactly.
     """
+    if isinstance(uncertain, (list, tuple)) or isinstance(uset, (list, tuple)):
+        us = list(uncertain) if isinstance(uncertain, (list, tuple)) else [uncertain]
+        sets = list(uset) if isinstance(uset, (list, tuple)) else [uset]
+        if len(us) != len(sets) or not us:
+            raise ValueError(f"uncertain and uset must be lists of equal, non-zero length, got "
+                             f"{len(us)} and {len(sets)}")
+        if len({u.id for u in us}) != len(us):
+            raise ValueError("uncertain lists the same parameter twice")
+        current, count, notes = problem, 0, []
+        for u, st in zip(us, sets, strict=True):
+            rp = _robust_one(current, u, st)
+            current, count, notes = rp.problem, count + rp.n_occurrences, notes + rp.notes
+        return RobustProblem(problem, us[0], sets[0], current, count, sorted(set(notes)),
+                             tuple(us), tuple(sets))
+    return _robust_one(problem, uncertain, uset)
+
+
+def _robust_one(problem: cp.Problem, uncertain: cp.Parameter,
+                uset: UncertaintySet) -> RobustProblem:
     if not isinstance(problem, cp.Problem):
         raise TypeError(f"problem must be a cvxpy Problem, got {type(problem).__name__}")
     if not isinstance(uncertain, cp.Parameter):

@@ -86,7 +86,9 @@ def load_checkpoint(path: Path) -> dict[str, Any] | None:
     """The checkpoint at ``path`` or None when there is none yet."""
     if not path.exists():
         return None
-    return torch.load(path, map_location="cpu", weights_only=False)
+    from tbro.io import load_checkpoint as load
+
+    return load(path)
 
 
 def train_seed(

@@ -75,6 +75,12 @@ class PICNN(nn.Module):
         self.b_lin = nn.ModuleList([nn.Linear(udim[l], out[l]) for l in range(L + 1)])
         self.register_buffer("y_ref", torch.zeros(y_dim))
 
+    @property
+    def compact_sublevel_sets(self) -> bool:
+        """True when every sublevel set is bounded whatever the weights: ``eps > 0`` and no
+        linear ``V_L y`` output term (with ``y_in_output=True`` that term can outgrow ``ε‖y‖₁``)."""
+        return self.eps > 0 and not self.y_in_output
+
     def w_bar(self, l: int) -> torch.Tensor:
         """Non-negative weight ``W̄_l`` (l = 1..L) acting on σ_l."""
         return F.softplus(self.w_raw[l - 1])
@@ -101,11 +107,20 @@ class PICNN(nn.Module):
         return Ws, Vs, bs
 
     def _check(self, x: torch.Tensor, y: torch.Tensor | None = None) -> None:
+        if not isinstance(x, torch.Tensor) or x.ndim != 2:
+            raise ValueError(f"x must be a (B, {self.x_dim}) tensor, got shape "
+                             f"{tuple(getattr(x, 'shape', ()))}")
         check_shape(x, (self.x_dim,), "x")
         check_finite(x, "x")
         if y is not None:
+            if not isinstance(y, torch.Tensor) or y.ndim != 2:
+                raise ValueError(f"y must be a (B, {self.y_dim}) tensor, got shape "
+                                 f"{tuple(getattr(y, 'shape', ()))}")
             check_shape(y, (self.y_dim,), "y")
             check_finite(y, "y")
+            if y.shape[0] != x.shape[0]:
+                raise ValueError(f"x and y must have the same batch size, got {x.shape[0]} and "
+                                 f"{y.shape[0]}")
 
     def forward(self, x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
         """Batched score ``g(x, y)`` of shape (B,)."""
@@ -139,6 +154,7 @@ class PICNN(nn.Module):
         q = q.expand(B) if q.ndim == 0 else q
         if q.shape != (B,):
             raise ValueError(f"q must be a scalar or have shape ({B},), got {tuple(q.shape)}")
+        check_finite(q, "q")
         Ws, Vs, bs = self._layers(x)
         n_k = n if self.eps > 0 else 0
         n_cols = n + L * d + n_k

@@ -33,4 +33,6 @@ class BoxSet(UncertaintySet):
 
     def contains(self, u: np.ndarray, *values: np.ndarray, tol: float = 1e-6) -> bool:
         c, r = self._check_values(values)
+        if (r < 0).any():
+            raise ValueError("box_radius must be non-negative")
         return bool(np.all(np.abs(np.asarray(u, dtype=float) - c) <= r + tol))

@@ -14,14 +14,23 @@ class PICNNSet(UncertaintySet):
 
     With ``A, b`` from :meth:`tbro.PICNN.lift` this is exactly ``{u : g(x, u) ≤ q}``. The support
     function is the LP dual ``min_{ξ≥0} bᵀξ (+ bound / simplex multipliers)`` subject to
-    ``A_uᵀξ (+ …) = z`` and ``A_sᵀξ = 0`` — strong duality holds whenever the set is non-empty,
-    and boundedness is guaranteed by ``lower``/``upper``, ``simplex`` or the PICNN's ε-term.
+    ``A_uᵀξ (+ …) = z`` and ``A_sᵀξ = 0`` — strong duality holds whenever the set is non-empty.
+
+    An unbounded set makes the robust problem unbounded, so the set must be compact: give both
+    ``lower`` and ``upper``, or ``simplex=True``, or pass ``compact=True`` to state that the lift
+    comes from a PICNN whose sublevel sets are bounded by construction
+    (:attr:`tbro.PICNN.compact_sublevel_sets`: ``eps > 0`` and ``y_in_output=False``; with
+    ``y_in_output=True`` the ε-term does not bound the set). Anything else is an error.
     """
 
     def __init__(self, n: int, n_rows: int, n_aux: int, lower: np.ndarray | float | None = None,
                  upper: np.ndarray | float | None = None, simplex: bool = False,
-                 name: str = "picnn") -> None:
+                 name: str = "picnn", compact: bool = False) -> None:
         super().__init__(n)
+        if not (simplex or compact or (lower is not None and upper is not None)):
+            raise ValueError("PICNNSet can be unbounded: give both lower and upper, simplex=True, "
+                             "or compact=True for the lift of a PICNN with compact sublevel sets "
+                             "(eps > 0 and y_in_output=False)")
         if n_rows < 1:
             raise ValueError(f"n_rows must be >= 1, got {n_rows}")
         if n_aux < 0:
@@ -32,6 +41,7 @@ class PICNNSet(UncertaintySet):
         if self.lower is not None and self.upper is not None and (self.lower > self.upper).any():
             raise ValueError("lower must not exceed upper")
         self.simplex = bool(simplex)
+        self.compact = bool(compact)
         self.A = cp.Parameter((self.n_rows, self.n + self.n_aux), name=f"{name}_A")
         self.b = cp.Parameter(self.n_rows, name=f"{name}_b")
 

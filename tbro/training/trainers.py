@@ -27,7 +27,7 @@ from tqdm.auto import tqdm
 from tbro._validation import check_alpha
 from tbro.aggregators import make_aggregator
 from tbro.calibration import ConformalCalibrator, conformal_quantile
-from tbro.io import atomic_torch_save
+from tbro.io import atomic_torch_save, load_checkpoint
 from tbro.predictors import SetPredictor
 
 if TYPE_CHECKING:
@@ -94,7 +94,7 @@ class _Trainer(abc.ABC):
         opt = torch.optim.Adam(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
         start, best, best_state, bad = 0, math.inf, copy.deepcopy(model.state_dict()), 0
         if self.checkpoint is not None and self.checkpoint.exists():
-            ck = torch.load(self.checkpoint, weights_only=False)
+            ck = load_checkpoint(self.checkpoint)
             model.load_state_dict(ck["model"])
             opt.load_state_dict(ck["optim"])
             start, best, best_state, bad = ck["epoch"] + 1, ck["best"], ck["best_state"], ck["bad"]

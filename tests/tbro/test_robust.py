@@ -107,3 +107,51 @@ def test_bad_arguments():
         robust_counterpart(prob, v, BoxSet(3))
     with pytest.raises(TypeError, match="uset"):
         robust_counterpart(prob, u, "box")
+
+
+def test_sum_of_a_vector_expression_with_affine_uncertain_terms():
+    """``sum(multiply(u, x) + 0.1 square(x))``: u enters affinely inside the sum."""
+    n = 4
+    x, u = cp.Variable(n), cp.Parameter(n)
+    prob = cp.Problem(cp.Minimize(cp.sum(cp.multiply(u, x) + 0.1 * cp.square(x) + 1.0)),
+                      [x >= -1, x <= 1])
+    S = BoxSet(n)
+    rp = robust_counterpart(prob, u, S)
+    rng = np.random.default_rng(0)
+    c, r = rng.normal(size=n), rng.uniform(0.1, 1.0, size=n)
+    S.center.value, S.radius.value = c, r
+    rp.problem.solve(solver=cp.CLARABEL)
+    y = cp.Variable(n)
+    hand = cp.Problem(cp.Minimize(c @ y + r @ cp.abs(y) + 0.1 * cp.sum_squares(y) + n),
+                      [y >= -1, y <= 1])
+    hand.solve(solver=cp.CLARABEL)
+    assert rp.problem.value == pytest.approx(hand.value, abs=1e-7)
+
+
+def test_several_uncertain_parameters_and_robustifying_a_counterpart_again():
+    n = 3
+    x, u, w = cp.Variable(n), cp.Parameter(n, name="u"), cp.Parameter(n, name="w")
+    prob = cp.Problem(cp.Minimize(u @ x + cp.sum_squares(x - 0.3)), [w @ x <= 0.5, x >= -1])
+    s1, s2 = BoxSet(n, name="s1"), BoxSet(n, name="s2")
+    both = robust_counterpart(prob, [u, w], [s1, s2])
+    again = robust_counterpart(robust_counterpart(prob, u, s1).problem, w, s2)
+    assert [p.name() for p in both.parameters] == ["s1_center", "s1_radius", "s2_center",
+                                                   "s2_radius"]
+    assert both.n_occurrences == 2 and "'u'" in both.show() and "'w'" in both.show()
+    rng = np.random.default_rng(1)
+    vals = [rng.normal(size=n), rng.uniform(0.1, 0.5, n), rng.normal(size=n),
+            rng.uniform(0.1, 0.5, n)]
+    for p, v in zip([s1.center, s1.radius, s2.center, s2.radius], vals, strict=True):
+        p.value = v
+    both.problem.solve(solver=cp.CLARABEL)
+    again.problem.solve(solver=cp.CLARABEL)
+    y = cp.Variable(n)
+    hand = cp.Problem(cp.Minimize(vals[0] @ y + vals[1] @ cp.abs(y) + cp.sum_squares(y - 0.3)),
+                      [vals[2] @ y + vals[3] @ cp.abs(y) <= 0.5, y >= -1])
+    hand.solve(solver=cp.CLARABEL)
+    assert both.problem.value == pytest.approx(hand.value, abs=1e-7)
+    assert again.problem.value == pytest.approx(hand.value, abs=1e-7)
+    with pytest.raises(ValueError, match="equal, non-zero length"):
+        robust_counterpart(prob, [u, w], [s1])
+    with pytest.raises(ValueError, match="twice"):
+        robust_counterpart(prob, [u, u], [s1, s2])

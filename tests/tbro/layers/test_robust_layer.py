@@ -8,7 +8,6 @@ import torch
 from tbro import BoxSet, RobustLayer, robust_counterpart
 
 
-
 def _box_layer(n=4):
     x = cp.Variable(n)
     u = cp.Parameter(n, name="u")

@@ -84,7 +84,7 @@ def test_lift_is_exact(seed):
     x = torch.randn(1, 3, dtype=torch.float64)
     q = float(g(x, torch.zeros(1, 3, dtype=torch.float64)).detach()) + 0.5
     lift = g.lift(x, q)
-    S = PICNNSet(3, lift.n_rows, lift.n_aux)
+    S = PICNNSet(3, lift.n_rows, lift.n_aux, compact=g.compact_sublevel_sets)
     c = torch.randn(3, dtype=torch.float64, generator=torch.Generator().manual_seed(seed))
     lp_val, y_star = S.primal_max(c.numpy(), lift.A[0].detach().numpy(), lift.b[0].detach().numpy())
     # the LP's maximiser lies in the true sublevel set ...

@@ -30,7 +30,7 @@ def _random_instances(kind, rng):
     q = float(g(x, torch.zeros(1, n, dtype=torch.float64)).detach()) + 1.0
     lift = g.lift(x, q)
     if kind == "picnn":
-        S = PICNNSet(n, lift.n_rows, lift.n_aux)
+        S = PICNNSet(n, lift.n_rows, lift.n_aux, compact=True)
     elif kind == "picnn_bounds":
         S = PICNNSet(n, lift.n_rows, lift.n_aux, lower=-0.5, upper=0.7)
     else:  # intersected with the simplex: needs a set that meets it
