@@ -128,6 +128,8 @@ def time_case(name: str, batch: int, repeats: int) -> dict[str, Any]:
     layer = case.build()
     impls = {"tbro": layer, "cvxpylayers": raw_cvxpylayer(layer)}
     times: dict[tuple[str, str], list[float]] = {(i, m): [] for i in impls for m in ("fwd", "fwdbwd")}
+    for impl, obj in impls.items():  # warm-up: first-call set-up is not timed
+        _call(impl, obj, case.inputs, True, case, OLD_ARGS)
     for _ in range(repeats):
         for mode in ("fwd", "fwdbwd"):
             for impl, obj in impls.items():  # alternated within each repeat
@@ -173,7 +175,10 @@ def accuracy_case(name: str, batch: int = 2) -> dict[str, Any]:
     h = 1e-3 if layer.backend_name == "conic" else 1e-5
     with torch.no_grad():
         fd = (float(ours(case.path(h))) - float(ours(case.path(-h)))) / (2 * h)
-    out = {"problem": name, "batch": batch, "fd_step": h, "fd": fd}
+        fd10 = (float(ours(case.path(h / 10))) - float(ours(case.path(-h / 10)))) / (2 * h / 10)
+    # how far FD itself moves when the step shrinks tenfold: errors below this are FD noise
+    out = {"problem": name, "batch": batch, "fd_step": h, "fd": fd,
+           "fd_consistency": abs(fd - fd10) / max(abs(fd), 1e-12)}
     for label, fn in (("tbro", ours), ("cvxpylayers_lsqr", theirs(OLD_ARGS)),
                       ("cvxpylayers_dense", theirs(DENSE_ARGS))):
         t0 = time.perf_counter()
@@ -222,10 +227,12 @@ def markdown(speed: list[dict[str, Any]], acc: list[dict[str, Any]], prov: dict[
     lines += ["", "Gradient accuracy: relative error of the directional derivative of "
               "Σ value + ⟨w, solution⟩ along the case's smooth path, against central finite "
               "differences of the tbro layer (Clarabel at 1e-10; step in the table).", "",
-              "| problem | batch | FD step | FD | tbro | cvxpylayers LSQR (old default) | "
-              "cvxpylayers dense |", "|---|---|---|---|---|---|---|"]
+              "The FD limit column is |FD(h) − FD(h/10)| / |FD(h)|: errors below it are FD noise.",
+              "", "| problem | batch | FD step | FD | FD limit | tbro | cvxpylayers LSQR "
+              "(old default) | cvxpylayers dense |", "|---|---|---|---|---|---|---|---|"]
     for r in acc:
         lines.append(f"| {r['problem']} | {r['batch']} | {r['fd_step']:.0e} | {r['fd']:.6g} | "
+                     f"{r['fd_consistency']:.0e} | "
                      f"{r['tbro_relerr']:.1e} | {r['cvxpylayers_lsqr_relerr']:.1e} | "
                      f"{r['cvxpylayers_dense_relerr']:.1e} |")
     return "\n".join(lines) + "\n"
@@ -255,7 +262,7 @@ def main(argv: list[str] | None = None) -> int:
         speed.append(r)
     acc = []
     for p in ["storage_box", "storage_picnn", "grid_box", "grid_picnn", "newsvendor_box",
-              "synthetic_qp_n100", "synthetic_qp_n500"]:
+              "synthetic_qp_n100", "synthetic_qp_n500", "synthetic_qp_n2000"]:
         r = accuracy_case(p)
         print(f"accuracy {p:20s} fd {r['fd']:.6g}  tbro {r['tbro_relerr']:.1e}  lsqr "
               f"{r['cvxpylayers_lsqr_relerr']:.1e}  dense {r['cvxpylayers_dense_relerr']:.1e}",

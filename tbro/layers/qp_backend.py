@@ -1,8 +1,10 @@
-"""The QP-form backend: Clarabel's interior-point solve and an exact active-set KKT adjoint.
+"""The QP-form backend: a sparse interior-point QP solve and an exact active-set KKT adjoint.
 
 The problem is canonicalised once (:class:`~tbro.layers.canonical.CanonicalProblem`, QP form: the
-quadratic objective stays a matrix, no epigraph cones) and each batch member is solved by Clarabel
-in the form ``min ½xᵀPx + qᵀx  s.t.  A x + s = b, s ∈ {0}ᵐᵉ × R₊ᵐⁱ``. The value is computed in
+quadratic objective stays a matrix, no epigraph cones) and each batch member is solved by PIQP
+(Clarabel if PIQP is not installed, or as a retry when PIQP's answer fails the residual check;
+``solver_args={"solver": "clarabel"}`` forces Clarabel) in the form
+``min ½xᵀPx + qᵀx  s.t.  A x + s = b, s ∈ {0}ᵐᵉ × R₊ᵐⁱ``. The value is computed in
 torch from ``(P, q, x)``, so its gradient follows from the solution's.
 
 Backward (per member). With the active set ``𝒜`` (equalities and the inequalities whose dual
@@ -44,7 +46,19 @@ from tbro.layers.residuals import DEFAULT_RESIDUAL_TOL, residuals
 DEFAULT_CLARABEL_ARGS: dict[str, Any] = {"tol_gap_abs": 1e-10, "tol_gap_rel": 1e-10,
                                          "tol_feas": 1e-10, "tol_ktratio": 1e-8,
                                          "max_iter": 200}
+DEFAULT_PIQP_ARGS: dict[str, Any] = {"eps_abs": 1e-10, "eps_rel": 1e-10,
+                                     "eps_duality_gap_abs": 1e-10, "eps_duality_gap_rel": 1e-10,
+                                     "max_iter": 250}
 _SETTING_NAMES = set(dir(clarabel.DefaultSettings()))
+
+try:  # PIQP is the faster QP solver here (measured in benchmarks/layer_speed.py); optional
+    import piqp
+
+    _PIQP_NAMES = set(dir(piqp.SparseSolver().settings))
+except ImportError:  # pragma: no cover - exercised only without piqp installed
+    piqp = None
+    _PIQP_NAMES = set()
+QP_SOLVERS = ("piqp", "clarabel") if piqp is not None else ("clarabel",)
 
 
 def clarabel_settings(args: dict[str, Any]) -> clarabel.DefaultSettings:
@@ -56,6 +70,28 @@ def clarabel_settings(args: dict[str, Any]) -> clarabel.DefaultSettings:
             raise ValueError(f"solver_args: unknown Clarabel setting {k!r}")
         setattr(st, k, v)
     return st
+
+
+def piqp_solver(args: dict[str, Any]) -> Any:
+    """A PIQP sparse solver with settings from a dict; an unknown key is an error naming it."""
+    solver = piqp.SparseSolver()
+    for k, v in args.items():
+        if k not in _PIQP_NAMES or k.startswith("_"):
+            raise ValueError(f"solver_args: unknown PIQP setting {k!r}")
+        setattr(solver.settings, k, v)
+    solver.settings.verbose = False
+    return solver
+
+
+def split_solver_args(args: dict[str, Any]) -> tuple[str, dict[str, Any]]:
+    """``(solver name, that solver's settings with its defaults)`` from layer solver_args."""
+    args = dict(args)
+    args.pop("residual_tol", None)
+    name = args.pop("solver", QP_SOLVERS[0])
+    if name not in QP_SOLVERS:
+        raise ValueError(f"solver_args: solver must be one of {list(QP_SOLVERS)}, got {name!r}")
+    defaults = DEFAULT_PIQP_ARGS if name == "piqp" else DEFAULT_CLARABEL_ARGS
+    return name, {**defaults, **args}
 
 
 def clarabel_cones(dims: Any) -> list[Any]:
@@ -125,29 +161,30 @@ class _QPSolve(torch.autograd.Function):
         xs = np.full((bsz, n), np.nan)
         members: list[tuple[Any, ...] | None] = []
         reasons: list[str] = []
-        tol = args.pop("residual_tol", backend.residual_tol)
-        settings = clarabel_settings({**DEFAULT_CLARABEL_ARGS, **args})
-        cones = clarabel_cones(canon.dims)
+        tol = args.get("residual_tol", backend.residual_tol)
+        name, settings = split_solver_args(args)
+        (piqp_solver if name == "piqp" else clarabel_settings)(settings)  # bad names raise here
+        # retry with Clarabel only when the caller did not tune the solver's own settings
+        chain = [name, "clarabel"] if name == "piqp" and not (set(args) - {"solver",
+                                                                           "residual_tol"}) \
+            else [name]
         for i in range(bsz):
             p, a, b = canon.matrices(None if pv is None else pv[i], av[i])
             if backend.smoothing:
                 p = (p + backend.smoothing * sp.eye(n, format="csc")).tocsc()
-            qi = qv[i, :-1]
-            try:
-                sol = clarabel.DefaultSolver(sp.triu(p, format="csc"), qi, a, b, cones,
-                                             settings).solve()
-            except BaseException as exc:  # noqa: BLE001 - a panic in the solver is a failure
+            qi = np.ascontiguousarray(qv[i, :-1])
+            tried = []
+            for solver in chain:
+                sol_args = settings if solver == name else DEFAULT_CLARABEL_ARGS
+                x, z, s, status = backend.solve_member(solver, sol_args, p, qi, a, b)
+                why = None if x is None else residuals(p, qi, a, b, canon.dims, x, z).failure(tol)
+                if x is not None and status in ("Solved", "AlmostSolved") and why is None:
+                    break
+                tried.append(f"{solver} status {status}" + (f"; {why}" if why else ""))
+                x = None
+            if x is None:
                 members.append(None)
-                reasons.append(f"member {i}: Clarabel raised {exc!r}")
-                continue
-            x, z, s = np.asarray(sol.x), np.asarray(sol.z), np.asarray(sol.s)
-            status = str(sol.status)
-            res = residuals(p, qi, a, b, canon.dims, x, z)
-            why = res.failure(tol)
-            if status not in ("Solved", "AlmostSolved") or why is not None:
-                members.append(None)
-                reasons.append(f"member {i}: Clarabel status {status}"
-                               + (f"; {why}" if why else ""))
+                reasons.append(f"member {i}: " + ", then ".join(tried))
                 continue
             xs[i] = x
             members.append((p, a, x, z, s))
@@ -206,10 +243,12 @@ class _QPSolve(torch.autograd.Function):
 
 
 class QPBackend(LayerBackend):
-    """LP/QP problems: Clarabel in QP form, exact active-set KKT adjoint, residual-checked ``ok``.
+    """LP/QP problems: PIQP / Clarabel in QP form, exact active-set KKT adjoint, checked ``ok``.
 
-    ``solver_args`` are Clarabel settings (e.g. ``max_iter``, ``tol_gap_rel``) plus
-    ``residual_tol``; the backend defaults are :data:`DEFAULT_CLARABEL_ARGS`.
+    ``solver_args``: ``solver`` ("piqp", the default when installed, or "clarabel"), that
+    solver's settings (e.g. PIQP's ``max_iter``, ``eps_abs``; Clarabel's ``max_iter``,
+    ``tol_gap_rel``) and ``residual_tol``. Defaults: :data:`DEFAULT_PIQP_ARGS`,
+    :data:`DEFAULT_CLARABEL_ARGS`.
     """
 
     name = "qp"
@@ -225,13 +264,36 @@ class QPBackend(LayerBackend):
         if not self.canon.dims.is_qp:
             raise SolverFailure("the 'qp' backend takes LP/QP problems only; this problem has "
                                 "second-order cones (use backend='conic')")
-        clarabel_settings({**DEFAULT_CLARABEL_ARGS, **self._backend_args(self.solver_args)})
+        name, settings = split_solver_args(self.solver_args)  # validate the names now
+        (piqp_solver if name == "piqp" else clarabel_settings)(settings)
+        self._cones = clarabel_cones(self.canon.dims)
         self.last_reasons: list[str] = []
         self.last_backward_notes: list[str] = []
 
-    @staticmethod
-    def _backend_args(args: dict[str, Any]) -> dict[str, Any]:
-        return {k: v for k, v in args.items() if k != "residual_tol"}
+    def solve_member(self, solver: str, settings: dict[str, Any], p: sp.csc_matrix, q: np.ndarray,
+                     a: sp.csc_matrix, b: np.ndarray
+                     ) -> tuple[np.ndarray | None, np.ndarray, np.ndarray, str]:
+        """One solve in the form ``A x + s = b``: ``(x, z, s, status)``, x None if it raised."""
+        nz = self.canon.dims.zero
+        try:
+            if solver == "clarabel":
+                sol = clarabel.DefaultSolver(sp.triu(p, format="csc"), q, a, b, self._cones,
+                                             clarabel_settings(settings)).solve()
+                return (np.asarray(sol.x), np.asarray(sol.z), np.asarray(sol.s), str(sol.status))
+            ps = piqp_solver(settings)
+            a_eq, a_in = (sp.csc_matrix(a[:nz]), b[:nz]), (sp.csc_matrix(a[nz:]), b[nz:])
+            ps.setup(sp.triu(p, format="csc"), q, *(a_eq if nz else (None, None)),
+                     *((a_in[0], None, a_in[1]) if a_in[1].size else (None, None, None)))
+            status = ps.solve()
+            r = ps.result
+            z = np.concatenate([np.asarray(r.y).ravel(), np.asarray(r.z_u).ravel()])
+            s = np.concatenate([np.zeros(nz), np.asarray(r.s_u).ravel()])
+            ok = status == piqp.PIQP_SOLVED
+            return np.asarray(r.x).ravel().copy(), z, s, "Solved" if ok else str(status)
+        except BaseException as exc:  # noqa: BLE001 - a panic in a solver is a member failure
+            if isinstance(exc, (KeyboardInterrupt, SystemExit)):
+                raise
+            return None, np.zeros(0), np.zeros(0), f"raised {exc!r}"
 
     def solve(self, tensors: Sequence[torch.Tensor],
               solver_args: dict[str, Any]) -> BackendOutput:

@@ -43,6 +43,7 @@ def test_badly_scaled_qp_is_either_accurate_or_masked():
 
 
 @pytest.mark.parametrize("backend,args", [("qp", {"max_iter": 3}),
+                                          ("qp", {"solver": "clarabel", "max_iter": 3}),
                                           ("conic", {"solve_method": "SCS", "max_iters": 3}),
                                           ("conic", {"max_iter": 3}),
                                           ("cvxpylayers", {"max_iters": 3})])
@@ -54,7 +55,8 @@ def test_starved_solver_is_masked(backend, args):
     assert "member 0" in layer.last_failures[0]
 
 
-@pytest.mark.parametrize("backend,args", [("qp", {}), ("conic", {}),
+@pytest.mark.parametrize("backend,args", [("qp", {}), ("qp", {"solver": "clarabel"}),
+                                          ("conic", {}),
                                           ("cvxpylayers", {"solve_method": "Clarabel"}),
                                           ("cvxpylayers", {})])
 def test_infeasible_member_is_masked_and_the_others_are_right(backend, args):

@@ -94,11 +94,19 @@ def test_solver_args_per_call_are_used():
     layer, _ = _box_layer()
     c, r, a = _inputs(seed=2)
     assert layer.backend_name == "qp"
-    starved = layer(c, r, a, solver_args={"max_iter": 1})  # Clarabel cannot finish in 1 step
+    starved = layer(c, r, a, solver_args={"max_iter": 1})  # PIQP cannot finish in 1 step
     assert not bool(starved.ok) and "member 0" in layer.last_failures[0]
+    starved = layer(c, r, a, solver_args={"solver": "clarabel", "max_iter": 1})
+    assert not bool(starved.ok) and "clarabel" in layer.last_failures[0]
     assert bool(layer(c, r, a).ok)
+    both = layer(c, r, a, solver_args={"solver": "clarabel"})
+    assert torch.allclose(both.solution[0], layer(c, r, a).solution[0], atol=1e-7)
+    with pytest.raises(ValueError, match="unknown PIQP setting 'eps_bogus'"):
+        layer(c, r, a, solver_args={"eps_bogus": 1e-3})
     with pytest.raises(ValueError, match="unknown Clarabel setting 'eps_abs'"):
-        layer(c, r, a, solver_args={"eps_abs": 1e-3})
+        layer(c, r, a, solver_args={"solver": "clarabel", "eps_abs": 1e-3})
+    with pytest.raises(ValueError, match="solver must be one of"):
+        layer(c, r, a, solver_args={"solver": "osqp"})
 
 
 def test_bad_inputs_name_the_parameter():
