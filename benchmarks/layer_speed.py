@@ -20,7 +20,6 @@ differences at tight tolerance, along the smooth paths of ``LayerCase``. Writes
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import platform
 import statistics
@@ -43,9 +42,12 @@ from domains.power_grid.layer_cases import CASES, LayerCase, _line, _weights  # 
 from tbro.io import atomic_write_json, atomic_write_text  # noqa: E402
 
 RESULTS = Path(__file__).resolve().parent / "results"
-OLD_ARGS = {"solve_method": "SCS", "eps_abs": 1e-7, "eps_rel": 1e-7, "max_iters": 50000}
+# one thread for both (diffcp's batch solve otherwise uses a thread pool over every core)
+ONE_THREAD = {"n_jobs_forward": 1, "n_jobs_backward": 1}
+OLD_ARGS = {"solve_method": "SCS", "eps_abs": 1e-7, "eps_rel": 1e-7, "max_iters": 50000,
+            **ONE_THREAD}
 DENSE_ARGS = {"solve_method": "SCS", "eps_abs": 1e-10, "eps_rel": 1e-10, "max_iters": 200000,
-              "mode": "dense"}
+              "mode": "dense", **ONE_THREAD}
 
 
 # ----------------------------------------------------------------------------------- problems
@@ -113,8 +115,9 @@ def _call(impl: str, obj: Any, ins: tuple[torch.Tensor, ...], grad: bool, case: 
                     case.loss(out).backward()
         else:
             a = dict(args)
-            if not grad:
+            if not grad:  # the solve-only path takes neither option
                 a.pop("mode", None)
+                a.pop("n_jobs_backward", None)
             with torch.set_grad_enabled(grad):
                 sols = obj(*leaves, solver_args=a)
                 if grad:
@@ -123,8 +126,10 @@ def _call(impl: str, obj: Any, ins: tuple[torch.Tensor, ...], grad: bool, case: 
                     loss.backward()
 
 
-def time_case(name: str, batch: int, repeats: int) -> dict[str, Any]:
-    case = make_case(name, batch)
+def time_case(name: str, batch: int, repeats: int, full: LayerCase) -> dict[str, Any]:
+    """Time the first ``batch`` members of ``full`` (the same instances for every batch size)."""
+    case = LayerCase(full.name, full.build, tuple(t[:batch] for t in full.inputs),
+                     tuple(w[:batch] for w in full.weights), full.path)
     layer = case.build()
     impls = {"tbro": layer, "cvxpylayers": raw_cvxpylayer(layer)}
     times: dict[tuple[str, str], list[float]] = {(i, m): [] for i in impls for m in ("fwd", "fwdbwd")}
@@ -254,8 +259,11 @@ def main(argv: list[str] | None = None) -> int:
     jobs += [(p, b) for p in synth for b in batches
              if not (a.quick and "n2000" in p) and not (b == 64 and "n2000" in p)]
     speed = []
+    full: dict[str, LayerCase] = {}
     for p, b in jobs:
-        r = time_case(p, b, a.repeats)
+        if p not in full:
+            full[p] = make_case(p, max(bb for pp, bb in jobs if pp == p))
+        r = time_case(p, b, a.repeats, full[p])
         print(f"{p:24s} B={b:3d}  fwd {r['tbro_fwd_ms']:8.2f} vs {r['cvxpylayers_fwd_ms']:8.2f} ms "
               f"({r['ratio_fwd']:.1f}x)  fwd+bwd {r['tbro_fwdbwd_ms']:8.2f} vs "
               f"{r['cvxpylayers_fwdbwd_ms']:8.2f} ms ({r['ratio_fwdbwd']:.1f}x)", flush=True)

@@ -23,6 +23,7 @@ from tbro.io import (
 )
 from tbro.layers import LayerResult
 from tbro.predictors import SetPredictor
+from tbro.provenance import provenance
 from tbro.training import E2ETrainer, ETOTrainer, TrainConfig, evaluate
 
 
@@ -164,6 +165,12 @@ class SupervisedDomain(Domain):
         atomic_write_json(run_dir / "config.json", {"domain": self.name, **to_dict(self.config)})
         csv_path = run_dir / "results.csv"
         rows = pd.read_csv(csv_path).to_dict("records") if csv_path.exists() else []
+        prov = provenance({"domain": self.name, **to_dict(self.config)})
+        mixed = sorted({str(r.get("code_hash")) for r in rows} - {prov["code_hash"]})
+        if mixed:
+            raise ValueError(f"{csv_path} holds rows from other code (code_hash {mixed}, this is "
+                             f"{prov['code_hash']}); results of different code versions are "
+                             "never mixed in one table: use a new run folder (--out)")
         done = {(int(r["seed"]), r["set"], r["method"], float(r["alpha"])) for r in rows}
         c = self.config
         models: dict[tuple[int, str, str, float], SetPredictor] = {}
@@ -187,7 +194,7 @@ class SupervisedDomain(Domain):
                         m = evaluate(model, self, kind, splits, alpha)
                         m.update(self.extra_metrics(kind, model, splits, alpha))
                         rows.append({"seed": seed, "set": kind, "method": method,
-                                     "alpha": alpha, **m, "train_seconds": seconds})
+                                     "alpha": alpha, **m, "train_seconds": seconds, **prov})
                         atomic_write_csv(csv_path, rows)
                         done.add(key)
         results = pd.DataFrame(rows)

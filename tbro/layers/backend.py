@@ -187,7 +187,8 @@ class CvxpyLayersBackend(LayerBackend):
             if any(t.requires_grad for t in tensors) and torch.is_grad_enabled():
                 return tuple(self.layer(*tensors, solver_args=dict(args)))
             a = dict(args)
-            a.pop("mode", None)  # a derivative-only option; the solve-only path rejects it
+            a.pop("mode", None)  # derivative-only options; the solve-only path rejects them
+            a.pop("n_jobs_backward", None)
             with torch.no_grad():
                 return tuple(self.layer(*tensors, solver_args=a))
 
