@@ -256,8 +256,9 @@ def main(argv: list[str] | None = None) -> int:
     synth = [f"synthetic_{k}_n{n}" for n in (100, 500, 2000) for k in ("lp", "qp")]
     batches = (1, 16) if a.quick else (1, 16, 64)
     jobs = [(p, b) for p in real for b in batches]
+    # n = 2000: batch 1 only (one fwd+bwd of cvxpylayers takes ≈ 6 s there)
     jobs += [(p, b) for p in synth for b in batches
-             if not (a.quick and "n2000" in p) and not (b == 64 and "n2000" in p)]
+             if not (a.quick and "n2000" in p) and not (b > 1 and "n2000" in p)]
     speed = []
     full: dict[str, LayerCase] = {}
     for p, b in jobs:

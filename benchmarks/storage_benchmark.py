@@ -115,6 +115,14 @@ def main(argv: list[str] | None = None) -> int:
                              csv_path.with_name(csv_path.stem + "_summary.md"),
                              csv_path.with_name(csv_path.stem + "_task_loss_vs_alpha.png"))
         return 0
+    prov = tbro.provenance.provenance()
+    if csv_path.exists():
+        old = pd.read_csv(csv_path)
+        codes = set(old["code_hash"].astype(str)) if "code_hash" in old else {"(none recorded)"}
+        if codes - {prov["code_hash"]}:
+            raise SystemExit(f"{csv_path} holds rows from other code (code_hash {sorted(codes)}, "
+                             f"this is {prov['code_hash']}); never mix code versions in one table: "
+                             "use another --out")
     cells = cell_list(args)
     done = _done(csv_path)
     pending = [c for c in cells if c not in done]

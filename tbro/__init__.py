@@ -5,7 +5,7 @@ set a coverage guarantee, the decision solves a robust optimization problem over
 everything trains end to end through a differentiable optimization layer.
 """
 
-from tbro import io
+from tbro import io, provenance
 from tbro.aggregators import GVM, Aggregator, WeightedSum, min_norm_weights
 from tbro.calibration import (
     ConformalCalibrator,
@@ -34,6 +34,6 @@ __all__ = [
     "PolyhedralSet", "RobustLayer", "RobustProblem", "SetPredictor", "SupervisedConfig",
     "SupervisedDomain", "TrainConfig", "UncertaintySet", "WeightedSum", "available_domains",
     "box_score", "conformal_quantile", "conformal_rank", "coverage_bounds", "ellipsoid_score",
-    "evaluate", "from_dict", "get_domain", "io", "min_norm_weights", "register_domain",
+    "evaluate", "from_dict", "get_domain", "io", "provenance", "min_norm_weights", "register_domain",
     "robust_counterpart",
 ]

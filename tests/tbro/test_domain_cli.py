@@ -64,3 +64,19 @@ def test_cli_runs_a_domain_file_end_to_end(tmp_path):
     assert "| box | e2e |" in proc.stdout
     for f in ("config.json", "results.csv", "summary.csv", "summary.json", "summary.md", "summary.png"):
         assert (out / f).exists(), f
+
+
+def test_rows_carry_provenance_and_other_code_versions_are_refused(tmp_path):
+    import pandas as pd
+
+    dom = Newsvendor.from_preset("quick", {"n_samples": 300, "epochs": 2, "e2e_epochs": 1,
+                                           "sets": ("box",), "methods": ("eto",)})
+    dom.run(tmp_path, progress=False)
+    rows = pd.read_csv(tmp_path / "results.csv")
+    prov = tbro.provenance.provenance()
+    assert (rows["code_hash"] == prov["code_hash"]).all()
+    assert rows["config_hash"].str.len().eq(12).all() and "torch" in rows["versions"][0]
+    rows.loc[0, "code_hash"] = "0123456789ab"
+    rows.to_csv(tmp_path / "results.csv", index=False)
+    with pytest.raises(ValueError, match="other code"):
+        dom.run(tmp_path, progress=False)
