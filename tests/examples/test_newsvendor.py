@@ -19,3 +19,34 @@ def test_newsvendor_runs_and_resumes(tmp_path):
     mtime = (tmp_path / "results.csv").stat().st_mtime_ns
     dom.run(tmp_path)  # every cell is done: nothing is retrained or rewritten
     assert (tmp_path / "results.csv").stat().st_mtime_ns == mtime
+
+
+def test_newsvendor_layer_gradients_equal_finite_differences():
+    """The example's robust layer (box and PICNN sets): KKT-adjoint gradients = central FD."""
+    import pytest
+    import torch
+
+    dom = Newsvendor.from_preset("quick", {"n_samples": 300})
+    torch.manual_seed(0)
+    x = torch.randn(4, 5, dtype=torch.float64)
+    y = 3.0 + torch.rand(4, 3, dtype=torch.float64)
+    for kind in ("box", "picnn"):
+        pred = dom.make_predictor(kind)
+        for p in pred.parameters():
+            p.requires_grad_(False)
+        e0 = torch.zeros((), dtype=torch.float64)
+        dx = torch.randn(4, 5, dtype=torch.float64, generator=torch.Generator().manual_seed(1))
+
+        def loss(e, pred=pred, kind=kind):
+            params = pred.set_params(x + e * dx, 2.0)
+            res = dom.decide(kind, params, x)
+            assert bool(res.ok.all())
+            return dom.task_loss(y, res, x).sum() + res.value.sum()
+
+        e = e0.clone().requires_grad_(True)
+        (g,) = torch.autograd.grad(loss(e), [e])
+        h = 1e-5
+        with torch.no_grad():
+            fd = (loss(e0 + h) - loss(e0 - h)) / (2 * h)
+        assert abs(float(g)) > 1e-3
+        assert float(g) == pytest.approx(float(fd), rel=1e-4), kind
