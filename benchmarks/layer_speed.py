@@ -20,6 +20,7 @@ differences at tight tolerance, along the smooth paths of ``LayerCase``. Writes
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import platform
 import statistics
@@ -232,14 +233,19 @@ def markdown(speed: list[dict[str, Any]], acc: list[dict[str, Any]], prov: dict[
     lines += ["", "Gradient accuracy: relative error of the directional derivative of "
               "Σ value + ⟨w, solution⟩ along the case's smooth path, against central finite "
               "differences of the tbro layer (Clarabel at 1e-10; step in the table).", "",
-              "The FD limit column is |FD(h) − FD(h/10)| / |FD(h)|: errors below it are FD noise.",
+              "The FD limit column is |FD(h) − FD(h/10)| / |FD(h)|: errors below it are FD noise; "
+              "where it is large the path crosses active-set changes within the step and the "
+              "last column (tbro against cvxpylayers' exact dense adjoint) is the check.",
               "", "| problem | batch | FD step | FD | FD limit | tbro | cvxpylayers LSQR "
-              "(old default) | cvxpylayers dense |", "|---|---|---|---|---|---|---|---|"]
+              "(old default) | cvxpylayers dense | tbro vs dense |",
+              "|---|---|---|---|---|---|---|---|---|"]
     for r in acc:
+        agree = abs(r["tbro_dir"] - r["cvxpylayers_dense_dir"]) / max(
+            abs(r["cvxpylayers_dense_dir"]), 1e-12)
         lines.append(f"| {r['problem']} | {r['batch']} | {r['fd_step']:.0e} | {r['fd']:.6g} | "
                      f"{r['fd_consistency']:.0e} | "
                      f"{r['tbro_relerr']:.1e} | {r['cvxpylayers_lsqr_relerr']:.1e} | "
-                     f"{r['cvxpylayers_dense_relerr']:.1e} |")
+                     f"{r['cvxpylayers_dense_relerr']:.1e} | {agree:.1e} |")
     return "\n".join(lines) + "\n"
 
 
@@ -248,7 +254,14 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--quick", action="store_true", help="batch 1 and 16 only, n ≤ 500")
     ap.add_argument("--out", type=Path, default=RESULTS / "layer_speed")
+    ap.add_argument("--report-only", action="store_true",
+                    help="rewrite the markdown table from the JSON and exit")
     a = ap.parse_args(argv)
+    if a.report_only:
+        d = json.loads(a.out.with_suffix(".json").read_text())
+        atomic_write_text(a.out.with_suffix(".md"), markdown(d["speed"], d["accuracy"],
+                                                             d["provenance"]))
+        return 0
     if a.repeats < 5 and not a.quick:
         ap.error("--repeats must be >= 5 (medians of at least five)")
     torch.set_num_threads(1)
