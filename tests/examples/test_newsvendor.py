@@ -37,7 +37,7 @@ def test_newsvendor_layer_gradients_equal_finite_differences():
         e0 = torch.zeros((), dtype=torch.float64)
         dx = torch.randn(4, 5, dtype=torch.float64, generator=torch.Generator().manual_seed(1))
 
-        def loss(e, pred=pred, kind=kind):
+        def loss(e, pred=pred, kind=kind, dx=dx):
             params = pred.set_params(x + e * dx, 2.0)
             res = dom.decide(kind, params, x)
             assert bool(res.ok.all())

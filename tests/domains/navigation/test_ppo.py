@@ -67,8 +67,10 @@ def test_gae_lambda_one_is_discounted_return_to_episode_end() -> None:
 
 
 def test_zero_mask_resets_memory_exactly() -> None:
+    torch.manual_seed(0)  # the observations and the perturbation are drawn: fix them
     pol = make_policy()
     space = toy().observation_space
+    space.seed(0)
     T, B = 6, 2
     obs = {
         k: torch.as_tensor(np.stack([[space[k].sample() for _ in range(B)] for _ in range(T)]))
@@ -79,19 +81,23 @@ def test_zero_mask_resets_memory_exactly() -> None:
     masks[3, 0] = 0.0  # env 0 starts a new episode at t = 3
     h0 = torch.randn(B, SMALL.hidden)
     with torch.no_grad():
-        logits, values, _, _ = pol.forward_seq(obs, h0, masks)
+        logits, values, feats, _ = pol.forward_seq(obs, h0, masks)
         fresh, fresh_v, _, _ = pol.forward_seq(
             {k: v[3:, :1] for k, v in obs.items()}, torch.zeros(1, SMALL.hidden), torch.ones(3, 1)
         )
         changed = {k: v.clone() for k, v in obs.items()}
         changed["rgbd"][:3] = torch.rand_like(changed["rgbd"][:3])
-        logits2, values2, _, _ = pol.forward_seq(changed, h0, masks)
+        logits2, values2, feats2, _ = pol.forward_seq(changed, h0, masks)
+        _, _, feats3, _ = pol.forward_seq(obs, h0 + torch.randn_like(h0), masks)
     assert torch.allclose(logits[3:, :1], fresh, atol=1e-6)
     assert torch.allclose(values[3:, :1], fresh_v, atol=1e-6)
     # after the reset env 0 cannot depend on its previous episode; env 1 (no reset) does
     assert torch.allclose(logits2[3:, 0], logits[3:, 0], atol=1e-6)
     assert torch.allclose(values2[3:, 0], values[3:, 0], atol=1e-6)
-    assert not torch.allclose(values2[3:, 1], values[3:, 1], atol=1e-4)
+    assert torch.allclose(feats2[3:, 0], feats[3:, 0], atol=1e-6)
+    # the initial memory: env 0 forgets it at the reset, env 1 still carries it
+    assert torch.allclose(feats3[3:, 0], feats[3:, 0], atol=1e-6)
+    assert float((feats3[3:, 1] - feats[3:, 1]).abs().max()) > 1e-2
 
 
 def test_rollout_masks_follow_episode_ends_and_replay_matches() -> None:
