@@ -254,6 +254,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--quick", action="store_true", help="batch 1 and 16 only, n ≤ 500")
     ap.add_argument("--out", type=Path, default=RESULTS / "layer_speed")
+    ap.add_argument("--problems", default="", help="comma-separated subset (speed and accuracy), "
+                    "e.g. storage_ellipsoid; default: the full list")
     ap.add_argument("--report-only", action="store_true",
                     help="rewrite the markdown table from the JSON and exit")
     a = ap.parse_args(argv)
@@ -272,6 +274,12 @@ def main(argv: list[str] | None = None) -> int:
     # n = 2000: batch 1 only (one fwd+bwd of cvxpylayers takes ≈ 6 s there)
     jobs += [(p, b) for p in synth for b in batches
              if not (a.quick and "n2000" in p) and not (b > 1 and "n2000" in p)]
+    acc_names = ["storage_box", "storage_picnn", "grid_box", "grid_picnn", "newsvendor_box",
+                 "synthetic_qp_n100", "synthetic_qp_n500", "synthetic_qp_n2000"]
+    if a.problems:
+        chosen = [p for p in a.problems.split(",") if p]
+        jobs = [(p, b) for p in chosen for b in batches]
+        acc_names = chosen
     speed = []
     full: dict[str, LayerCase] = {}
     for p, b in jobs:
@@ -283,8 +291,7 @@ def main(argv: list[str] | None = None) -> int:
               f"{r['cvxpylayers_fwdbwd_ms']:8.2f} ms ({r['ratio_fwdbwd']:.1f}x)", flush=True)
         speed.append(r)
     acc = []
-    for p in ["storage_box", "storage_picnn", "grid_box", "grid_picnn", "newsvendor_box",
-              "synthetic_qp_n100", "synthetic_qp_n500", "synthetic_qp_n2000"]:
+    for p in acc_names:
         r = accuracy_case(p)
         print(f"accuracy {p:20s} fd {r['fd']:.6g}  tbro {r['tbro_relerr']:.1e}  lsqr "
               f"{r['cvxpylayers_lsqr_relerr']:.1e}  dense {r['cvxpylayers_dense_relerr']:.1e}",

@@ -105,13 +105,19 @@ def _project_simplex(v: np.ndarray) -> np.ndarray:
 class GVM(Aggregator):
     """Min-norm point of the convex hull of the (optionally goal-weighted) gradients.
 
-    The result ``d`` satisfies ``dᵀg_i ≥ ‖d‖² ≥ 0`` for every objective (a common descent
-    direction), is zero exactly at Pareto-stationary points, and does not depend on the order
-    of the objectives.
+    With weights ``w`` the gradients are scaled first, ``g̃_i = w_i g_i``, and ``d`` is the
+    min-norm point of ``conv{g̃_i}``; then ``dᵀg̃_i ≥ ‖d‖² ≥ 0``, so ``d`` is a common descent
+    direction of every objective (``w_i > 0``), zero exactly at Pareto-stationary points, and
+    invariant to the order of the objectives (weights permuted with them). Scaling all gradients
+    by ``c > 0`` scales ``d`` by ``c``; raising one weight pulls ``d`` toward that objective.
     """
 
     def __init__(self, weights: Sequence[float] | None = None, max_iter: int = 250) -> None:
         self.weights = None if weights is None else torch.as_tensor(list(weights), dtype=torch.float64)
+        if self.weights is not None and (self.weights.ndim != 1 or len(self.weights) == 0
+                                         or not bool((self.weights > 0).all())):
+            raise ValueError(f"weights must be a non-empty sequence of positive numbers, got "
+                             f"{list(weights)}")
         self.max_iter = max_iter
         self.last_weights: torch.Tensor | None = None
 
@@ -126,10 +132,12 @@ class GVM(Aggregator):
         return (a.to(G.dtype).unsqueeze(1) * G).sum(0)
 
 
+#: aggregator names accepted by ``TrainConfig.aggregator`` (the one list of them)
+AGGREGATORS: dict[str, type[Aggregator]] = {"weighted": WeightedSum, "gvm": GVM}
+
+
 def make_aggregator(name: str, weights: Sequence[float]) -> Aggregator:
-    """``"weighted"`` → :class:`WeightedSum`; ``"gvm"`` → :class:`GVM`."""
-    if name == "weighted":
-        return WeightedSum(weights)
-    if name == "gvm":
-        return GVM()
-    raise ValueError(f"aggregator must be 'weighted' or 'gvm', got {name!r}")
+    """``"weighted"`` → ``WeightedSum(weights)``; ``"gvm"`` → ``GVM(weights)`` (goal weights)."""
+    if name not in AGGREGATORS:
+        raise ValueError(f"aggregator must be one of {sorted(AGGREGATORS)}, got {name!r}")
+    return AGGREGATORS[name](weights)

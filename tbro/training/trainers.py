@@ -25,7 +25,7 @@ import torch
 from tqdm.auto import tqdm
 
 from tbro._validation import check_alpha
-from tbro.aggregators import make_aggregator
+from tbro.aggregators import AGGREGATORS, make_aggregator
 from tbro.calibration import ConformalCalibrator, conformal_quantile
 from tbro.io import atomic_torch_save, load_checkpoint
 from tbro.predictors import SetPredictor
@@ -57,8 +57,9 @@ class TrainConfig:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
         if self.lr <= 0:
             raise ValueError(f"lr must be positive, got {self.lr}")
-        if self.aggregator not in ("weighted", "gvm"):
-            raise ValueError(f"aggregator must be 'weighted' or 'gvm', got {self.aggregator!r}")
+        if self.aggregator not in AGGREGATORS:
+            raise ValueError(f"aggregator must be one of {sorted(AGGREGATORS)}, got "
+                             f"{self.aggregator!r}")
 
 
 def _batches(n: int, batch_size: int, seed: int, epoch: int) -> list[torch.Tensor]:

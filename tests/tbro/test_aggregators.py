@@ -60,3 +60,55 @@ def test_backward_writes_grads_from_autograd_grad():
     assert torch.allclose(w.grad, d)
     with pytest.raises(ValueError, match="weights"):
         WeightedSum([1.0]).combine(torch.randn(2, 3))
+
+
+# Reusable property checks (TorchJD style): each takes an aggregator factory and a gradient matrix.
+def _check_permutation_invariance(make, G, weights):
+    d = make(weights).combine(G)
+    for perm in itertools.permutations(range(G.shape[0])):
+        w = None if weights is None else [weights[i] for i in perm]
+        assert torch.allclose(make(w).combine(G[list(perm)]), d, atol=1e-6)
+
+
+def _check_positive_homogeneity(make, G, weights):
+    d = make(weights).combine(G)
+    for c in (0.1, 3.0):
+        assert torch.allclose(make(weights).combine(c * G), c * d, atol=1e-6)
+
+
+def _check_non_conflicting(make, G, weights):
+    d = make(weights).combine(G)
+    assert bool((G @ d >= -1e-9).all())
+
+
+AGGS = {"weighted": lambda w: WeightedSum(w if w is not None else [1.0, 1.0, 1.0]),
+        "gvm": lambda w: GVM(w)}
+
+
+@pytest.mark.parametrize("name", ["weighted", "gvm"])
+@pytest.mark.parametrize("weights", [None, [0.8, 0.15, 0.05]])
+def test_aggregator_properties(name, weights):
+    rng = np.random.default_rng(3)
+    G = torch.from_numpy(rng.normal(size=(3, 5)))
+    G[1] = -0.7 * G[0] + 0.3 * G[1]  # conflicting objectives
+    _check_permutation_invariance(AGGS[name], G, weights)
+    _check_positive_homogeneity(AGGS[name], G, weights)
+    if name == "gvm":  # the min-norm direction never increases any objective
+        _check_non_conflicting(AGGS[name], G, weights)
+
+
+def test_gvm_uses_its_goal_weights():
+    G = torch.tensor([[1.0, 0.0], [0.0, 1.0]], dtype=torch.float64)
+    assert torch.allclose(GVM().combine(G), torch.tensor([0.5, 0.5], dtype=torch.float64))
+    # weighted: min-norm of conv{0.8 e1, 0.2 e2} = (0.8·0.2², 0.2·0.8²) / (0.8² + 0.2²)
+    d = GVM([0.8, 0.2]).combine(G)
+    want = torch.tensor([0.8 * 0.04, 0.2 * 0.64], dtype=torch.float64) / 0.68
+    assert torch.allclose(d, want, atol=1e-9)
+    from tbro.aggregators import make_aggregator
+
+    agg = make_aggregator("gvm", [0.8, 0.2])
+    assert torch.allclose(agg.combine(G), want, atol=1e-9)
+    with pytest.raises(ValueError, match="positive"):
+        GVM([0.5, -0.5])
+    with pytest.raises(ValueError, match="aggregator must be one of"):
+        make_aggregator("mean", [1.0])
