@@ -37,7 +37,45 @@ def _parse_overrides(sets: list[str], extra: list[str]) -> dict[str, Any]:
     return out
 
 
+def domain_help(cls: Any) -> str:
+    """The config keys of a domain (type and default) and its presets, for ``tbro run D --help``."""
+    import dataclasses
+    import typing
+
+    lines = [f"{cls.name}: {(cls.__doc__ or '').strip().splitlines()[0] if cls.__doc__ else ''}",
+             "", "config keys (--key value or --set key=value):"]
+    config = getattr(cls, "Config", None)
+    hints = typing.get_type_hints(config) if config is not None else {}
+    for f in dataclasses.fields(config) if config is not None else []:
+        if f.default is not dataclasses.MISSING:
+            default = f.default
+        elif f.default_factory is not dataclasses.MISSING:
+            default = f.default_factory()
+        else:
+            default = "(required)"
+        tp = hints.get(f.name, f.type)
+        tp_name = (str(tp) if typing.get_args(tp) else getattr(tp, "__name__", str(tp))
+                   ).replace("typing.", "")
+        lines.append(f"  --{f.name:24s} {tp_name:22s} default {default!r}")
+    presets = getattr(cls, "presets", {}) or {}
+    if presets:
+        lines += ["", "presets (--preset NAME; they override the defaults above):"]
+        for name, over in presets.items():
+            lines.append(f"  {name}: " + ", ".join(f"{k}={v!r}" for k, v in over.items()))
+    return "\n".join(lines)
+
+
 def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if (len(argv) >= 2 and argv[0] == "run" and not argv[1].startswith("-")
+            and any(a in ("-h", "--help") for a in argv[2:] + argv[1:2])):
+        try:
+            cls = get_domain(argv[1])
+        except (KeyError, ValueError, TypeError) as exc:
+            print(f"error: {exc.args[0] if exc.args else exc}", file=sys.stderr)
+            return 2
+        print(domain_help(cls) + "\n")
+        argv = ["run", "--help"]
     parser = argparse.ArgumentParser(prog="tbro", description="Task-based robust optimization")
     sub = parser.add_subparsers(dest="cmd", required=True)
     sub.add_parser("list", help="list the installed domains")
@@ -80,7 +118,11 @@ def main(argv: list[str] | None = None) -> int:
     stamp = _dt.datetime.now().strftime("%Y%m%d-%H%M%S")
     run_dir = Path(args.out or f"runs/{cls.name}-{args.preset}-{stamp}")
     print(f"tbro: running {cls.name} (preset {args.preset}) into {run_dir}", flush=True)
-    result = domain.run(run_dir, progress=not args.no_progress)
+    try:
+        result = domain.run(run_dir, progress=not args.no_progress)
+    except FileNotFoundError as exc:  # e.g. a data file that is not there: no traceback
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
     table = run_dir / "summary.md"
     if table.exists():
         print(table.read_text())

@@ -80,3 +80,20 @@ def test_rows_carry_provenance_and_other_code_versions_are_refused(tmp_path):
     rows.to_csv(tmp_path / "results.csv", index=False)
     with pytest.raises(ValueError, match="other code"):
         dom.run(tmp_path, progress=False)
+
+
+def test_run_help_lists_the_domains_config_keys_and_presets(capsys):
+    with pytest.raises(SystemExit) as exc:
+        main(["run", "newsvendor", "--help"])
+    assert exc.value.code == 0
+    out = capsys.readouterr().out
+    assert "--n_samples" in out and "default 1200" in out and "--e2e_epochs" in out
+    assert "tuple[str, ...]" in out and "presets" in out and "quick:" in out
+    assert main(["run", "no_such_domain", "--help"]) == 2
+
+
+def test_missing_data_file_is_a_clear_error_not_a_traceback(tmp_path, capsys):
+    rc = main(["run", "storage", "--data_path", str(tmp_path / "missing.csv"), "--out",
+               str(tmp_path / "run"), "--no-progress"])
+    err = capsys.readouterr().err
+    assert rc == 2 and "not found" in err and "Traceback" not in err
