@@ -1,9 +1,10 @@
 """The QP-form backend: a sparse interior-point QP solve and an exact active-set KKT adjoint.
 
 The problem is canonicalised once (:class:`~tbro.layers.canonical.CanonicalProblem`, QP form: the
-quadratic objective stays a matrix, no epigraph cones) and each batch member is solved by PIQP
-(Clarabel if PIQP is not installed, or as a retry when PIQP's answer fails the residual check;
-``solver_args={"solver": "clarabel"}`` forces Clarabel) in the form
+quadratic objective stays a matrix, no epigraph cones) and each batch member is solved — LPs by
+HiGHS, QPs by PIQP, the faster ones here (``benchmarks/results/lp_solvers.md``); Clarabel if those
+are not installed, or as a retry when their answer fails the residual check;
+``solver_args={"solver": "clarabel" | "piqp" | "highs"}`` forces one — in the form
 ``min ½xᵀPx + qᵀx  s.t.  A x + s = b, s ∈ {0}ᵐᵉ × R₊ᵐⁱ``. The value is computed in
 torch from ``(P, q, x)``, so its gradient follows from the solution's.
 
@@ -58,7 +59,15 @@ try:  # PIQP is the faster QP solver here (measured in benchmarks/layer_speed.py
 except ImportError:  # pragma: no cover - exercised only without piqp installed
     piqp = None
     _PIQP_NAMES = set()
-QP_SOLVERS = ("piqp", "clarabel") if piqp is not None else ("clarabel",)
+try:  # HiGHS solves LPs (P = 0) fastest from n ≈ 500 on (benchmarks/results/lp_solvers.md)
+    import highspy
+except ImportError:  # pragma: no cover
+    highspy = None
+DEFAULT_HIGHS_ARGS: dict[str, Any] = {"primal_feasibility_tolerance": 1e-10,
+                                      "dual_feasibility_tolerance": 1e-10,
+                                      "ipm_optimality_tolerance": 1e-10}
+QP_SOLVERS = tuple(n for n, mod in (("piqp", piqp), ("clarabel", clarabel), ("highs", highspy))
+                   if mod is not None)
 
 
 def clarabel_settings(args: dict[str, Any]) -> clarabel.DefaultSettings:
@@ -83,15 +92,33 @@ def piqp_solver(args: dict[str, Any]) -> Any:
     return solver
 
 
-def split_solver_args(args: dict[str, Any]) -> tuple[str, dict[str, Any]]:
+def highs_solver(args: dict[str, Any]) -> Any:
+    """A silent HiGHS instance with options from a dict; an unknown option is an error."""
+    h = highspy.Highs()
+    h.setOptionValue("output_flag", False)
+    for k, v in args.items():
+        if h.setOptionValue(k, v) != highspy.HighsStatus.kOk:
+            raise ValueError(f"solver_args: unknown or invalid HiGHS option {k!r}={v!r}")
+    return h
+
+
+def split_solver_args(args: dict[str, Any], default: str | None = None
+                      ) -> tuple[str, dict[str, Any]]:
     """``(solver name, that solver's settings with its defaults)`` from layer solver_args."""
     args = dict(args)
     args.pop("residual_tol", None)
-    name = args.pop("solver", QP_SOLVERS[0])
+    name = args.pop("solver", default or QP_SOLVERS[0])
     if name not in QP_SOLVERS:
         raise ValueError(f"solver_args: solver must be one of {list(QP_SOLVERS)}, got {name!r}")
-    defaults = DEFAULT_PIQP_ARGS if name == "piqp" else DEFAULT_CLARABEL_ARGS
+    defaults = {"piqp": DEFAULT_PIQP_ARGS, "clarabel": DEFAULT_CLARABEL_ARGS,
+                "highs": DEFAULT_HIGHS_ARGS}[name]
     return name, {**defaults, **args}
+
+
+def make_settings(name: str, settings: dict[str, Any]) -> Any:
+    """Build (and so validate) a solver's settings object."""
+    return {"piqp": piqp_solver, "clarabel": clarabel_settings, "highs": highs_solver}[name](
+        settings)
 
 
 def clarabel_cones(dims: Any) -> list[Any]:
@@ -162,11 +189,14 @@ class _QPSolve(torch.autograd.Function):
         members: list[tuple[Any, ...] | None] = []
         reasons: list[str] = []
         tol = args.get("residual_tol", backend.residual_tol)
-        name, settings = split_solver_args(args)
-        (piqp_solver if name == "piqp" else clarabel_settings)(settings)  # bad names raise here
+        name, settings = split_solver_args(args, backend.default_solver)
+        make_settings(name, settings)  # bad names raise here
+        if name == "highs" and (pv is not None and np.any(pv) or backend.smoothing):
+            raise ValueError("solver_args: HiGHS solves LPs only; this problem has a quadratic "
+                             "objective (or smoothing)")
         # retry with Clarabel only when the caller did not tune the solver's own settings
-        chain = [name, "clarabel"] if name == "piqp" and not (set(args) - {"solver",
-                                                                           "residual_tol"}) \
+        chain = [name, "clarabel"] if name != "clarabel" and not (set(args) - {"solver",
+                                                                               "residual_tol"}) \
             else [name]
         for i in range(bsz):
             p, a, b = canon.matrices(None if pv is None else pv[i], av[i])
@@ -245,10 +275,10 @@ class _QPSolve(torch.autograd.Function):
 class QPBackend(LayerBackend):
     """LP/QP problems: PIQP / Clarabel in QP form, exact active-set KKT adjoint, checked ``ok``.
 
-    ``solver_args``: ``solver`` ("piqp", the default when installed, or "clarabel"), that
-    solver's settings (e.g. PIQP's ``max_iter``, ``eps_abs``; Clarabel's ``max_iter``,
-    ``tol_gap_rel``) and ``residual_tol``. Defaults: :data:`DEFAULT_PIQP_ARGS`,
-    :data:`DEFAULT_CLARABEL_ARGS`.
+    ``solver_args``: ``solver`` ("highs" for LPs and "piqp" for QPs by default, or "clarabel"),
+    that solver's settings (e.g. PIQP's ``max_iter``, ``eps_abs``; Clarabel's ``max_iter``,
+    ``tol_gap_rel``; HiGHS options) and ``residual_tol``. Defaults: :data:`DEFAULT_PIQP_ARGS`,
+    :data:`DEFAULT_CLARABEL_ARGS`, :data:`DEFAULT_HIGHS_ARGS`.
     """
 
     name = "qp"
@@ -264,8 +294,11 @@ class QPBackend(LayerBackend):
         if not self.canon.dims.is_qp:
             raise SolverFailure("the 'qp' backend takes LP/QP problems only; this problem has "
                                 "second-order cones (use backend='conic')")
-        name, settings = split_solver_args(self.solver_args)  # validate the names now
-        (piqp_solver if name == "piqp" else clarabel_settings)(settings)
+        # LPs (no quadratic term, no smoothing) go to HiGHS when it is installed
+        lp = self.canon.P_map is None and not self.smoothing
+        self.default_solver = "highs" if lp and "highs" in QP_SOLVERS else QP_SOLVERS[0]
+        name, settings = split_solver_args(self.solver_args, self.default_solver)
+        make_settings(name, settings)  # validate the names now
         self._cones = clarabel_cones(self.canon.dims)
         self.last_reasons: list[str] = []
         self.last_backward_notes: list[str] = []
@@ -276,6 +309,8 @@ class QPBackend(LayerBackend):
         """One solve in the form ``A x + s = b``: ``(x, z, s, status)``, x None if it raised."""
         nz = self.canon.dims.zero
         try:
+            if solver == "highs":
+                return self._solve_highs(settings, q, a, b)
             if solver == "clarabel":
                 sol = clarabel.DefaultSolver(sp.triu(p, format="csc"), q, a, b, self._cones,
                                              clarabel_settings(settings)).solve()
@@ -294,6 +329,33 @@ class QPBackend(LayerBackend):
             if isinstance(exc, (KeyboardInterrupt, SystemExit)):
                 raise
             return None, np.zeros(0), np.zeros(0), f"raised {exc!r}"
+
+    def _solve_highs(self, settings: dict[str, Any], q: np.ndarray, a: sp.csc_matrix,
+                     b: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, str]:
+        """LP by HiGHS: rows ``a x ≤ b`` (the first ``nz`` as equalities); duals ``z = −y``."""
+        nz, n = self.canon.dims.zero, a.shape[1]
+        h = highs_solver(settings)
+        lp = highspy.HighsLp()
+        lp.num_col_, lp.num_row_ = n, a.shape[0]
+        lp.col_cost_ = q
+        lp.col_lower_ = np.full(n, -highspy.kHighsInf)
+        lp.col_upper_ = np.full(n, highspy.kHighsInf)
+        lower = np.full(a.shape[0], -highspy.kHighsInf)
+        lower[:nz] = b[:nz]
+        lp.row_lower_, lp.row_upper_ = lower, b.copy()
+        m = sp.csc_matrix(a)
+        lp.a_matrix_.format_ = highspy.MatrixFormat.kColwise
+        lp.a_matrix_.start_, lp.a_matrix_.index_, lp.a_matrix_.value_ = m.indptr, m.indices, m.data
+        h.passModel(lp)
+        h.run()
+        status = h.getModelStatus()
+        sol = h.getSolution()
+        x = np.asarray(sol.col_value, dtype=float)
+        z = -np.asarray(sol.row_dual, dtype=float)
+        s = np.maximum(b - np.asarray(sol.row_value, dtype=float), 0.0)
+        s[:nz] = 0.0
+        ok = status == highspy.HighsModelStatus.kOptimal and x.size == n
+        return x, z, s, "Solved" if ok else str(status)
 
     def solve(self, tensors: Sequence[torch.Tensor],
               solver_args: dict[str, Any]) -> BackendOutput:

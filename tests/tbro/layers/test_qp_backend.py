@@ -158,3 +158,33 @@ def test_edge_shapes_agree_with_the_reference(case):
     assert torch.allclose(o.solution[0], r.solution[0], atol=1e-7)
     for a_, b_ in zip(g, gr, strict=True):
         assert torch.allclose(a_, b_, atol=1e-7)
+
+
+def test_lps_go_to_highs_and_agree_with_piqp_and_clarabel():
+    rng = np.random.default_rng(5)
+    n, m = 30, 12
+    g_mat = rng.normal(size=(m, n))
+    x, c, h = cp.Variable(n), cp.Parameter(n), cp.Parameter(m)
+    lp = cp.Problem(cp.Minimize(c @ x), [g_mat @ x <= h, cp.sum(x) == 3, x >= 0, x <= 1])
+    layer = RobustLayer(lp, [c, h], [x])
+    assert layer.backend.default_solver == "highs"
+    cv = torch.tensor(rng.normal(size=(3, n)), requires_grad=True)
+    hv = torch.tensor(1.0 + rng.random((3, m)))
+    hv[2] = -100.0  # infeasible member
+    hv.requires_grad_(True)
+    outs = {}
+    for solver in ("highs", "piqp", "clarabel"):
+        out = layer(cv, hv, solver_args={"solver": solver})
+        assert out.ok.tolist() == [True, True, False], (solver, layer.last_failures)
+        gc, gh = torch.autograd.grad(out.value[:2].sum(), [cv, hv])
+        outs[solver] = (out.value[:2].detach(), gc, gh)
+    for solver in ("piqp", "clarabel"):
+        for a_, b_ in zip(outs["highs"], outs[solver], strict=True):
+            assert torch.allclose(a_, b_, atol=1e-6), solver
+    with pytest.raises(ValueError, match="HiGHS option 'bogus'"):
+        layer(cv, hv, solver_args={"solver": "highs", "bogus": 1})
+    qp = cp.Problem(cp.Minimize(c @ x + cp.sum_squares(x)), [x >= 0])
+    qlayer = RobustLayer(qp, [c], [x])
+    assert qlayer.backend.default_solver == "piqp"
+    with pytest.raises(ValueError, match="HiGHS solves LPs only"):
+        qlayer(cv.detach(), solver_args={"solver": "highs"})
