@@ -278,7 +278,7 @@ def main(argv: list[str] | None = None) -> int:
                  "synthetic_qp_n100", "synthetic_qp_n500", "synthetic_qp_n2000"]
     if a.problems:
         chosen = [p for p in a.problems.split(",") if p]
-        jobs = [(p, b) for p in chosen for b in batches]
+        jobs = [(p, b) for p in chosen for b in batches if not (b > 1 and "n2000" in p)]
         acc_names = chosen
     speed = []
     full: dict[str, LayerCase] = {}
