@@ -24,8 +24,6 @@ import json
 import os
 import platform
 import statistics
-import subprocess
-import sys
 import time
 import warnings
 from collections.abc import Callable
@@ -197,22 +195,10 @@ def accuracy_case(name: str, batch: int = 2) -> dict[str, Any]:
 
 # ------------------------------------------------------------------------------------- report
 def provenance() -> dict[str, Any]:
-    import clarabel
-    import cvxpylayers
-    import diffcp
-
-    try:
-        commit = subprocess.check_output(["git", "rev-parse", "HEAD"], text=True,
-                                         cwd=Path(__file__).parent).strip()
-        dirty = bool(subprocess.check_output(["git", "status", "--porcelain", "--", "tbro"],
-                                             text=True, cwd=Path(__file__).parent).strip())
-    except (OSError, subprocess.CalledProcessError):
-        commit, dirty = "unknown", True
-    return {"commit": commit, "tbro_dirty": dirty, "python": sys.version.split()[0],
-            "platform": platform.platform(), "torch": torch.__version__, "cvxpy": cp.__version__,
-            "cvxpylayers": getattr(cvxpylayers, "__version__", "?"), "diffcp": diffcp.__version__,
-            "clarabel": clarabel.__version__, "threads": torch.get_num_threads(),
-            "cpu_count": os.cpu_count()}
+    """tbro's row provenance (code hash, commit, versions) plus the machine and thread count."""
+    prov = tbro.provenance.provenance()
+    return {**prov, **tbro.provenance.versions(), "platform": platform.platform(),
+            "threads": torch.get_num_threads(), "cpu_count": os.cpu_count()}
 
 
 def markdown(speed: list[dict[str, Any]], acc: list[dict[str, Any]], prov: dict[str, Any]) -> str:

@@ -19,7 +19,6 @@ from pathlib import Path
 from typing import Any
 
 import clarabel
-import highspy
 import numpy as np
 import scipy.sparse as sp
 import torch
@@ -30,10 +29,12 @@ from layer_speed import make_case, provenance  # noqa: E402
 from tbro.io import atomic_write_json, atomic_write_text  # noqa: E402
 from tbro.layers.qp_backend import (  # noqa: E402
     DEFAULT_CLARABEL_ARGS,
+    DEFAULT_HIGHS_ARGS,
     DEFAULT_PIQP_ARGS,
     clarabel_cones,
     clarabel_settings,
     piqp_solver,
+    solve_lp_highs,
 )
 
 RESULTS = Path(__file__).resolve().parent / "results"
@@ -41,29 +42,12 @@ RESULTS = Path(__file__).resolve().parent / "results"
 
 def solve_highs(q: np.ndarray, a: sp.csc_matrix, b: np.ndarray, nz: int, method: str
                 ) -> tuple[np.ndarray, int]:
-    h = highspy.Highs()
-    h.setOptionValue("output_flag", False)
-    h.setOptionValue("solver", method)
-    h.setOptionValue("primal_feasibility_tolerance", 1e-10)
-    h.setOptionValue("dual_feasibility_tolerance", 1e-10)
-    h.setOptionValue("ipm_optimality_tolerance", 1e-10)
-    n = a.shape[1]
-    lp = highspy.HighsLp()
-    lp.num_col_, lp.num_row_ = n, a.shape[0]
-    lp.col_cost_ = q
-    lp.col_lower_ = np.full(n, -highspy.kHighsInf)
-    lp.col_upper_ = np.full(n, highspy.kHighsInf)
-    lower = np.full(a.shape[0], -highspy.kHighsInf)
-    lower[:nz] = b[:nz]
-    lp.row_lower_, lp.row_upper_ = lower, b.copy()
-    m = sp.csc_matrix(a)
-    lp.a_matrix_.format_ = highspy.MatrixFormat.kColwise
-    lp.a_matrix_.start_, lp.a_matrix_.index_, lp.a_matrix_.value_ = m.indptr, m.indices, m.data
-    h.passModel(lp)
-    h.run()
-    info = h.getInfo()
-    iters = int(info.simplex_iteration_count if method == "simplex" else info.ipm_iteration_count)
-    return np.asarray(h.getSolution().col_value), iters
+    """tbro's HiGHS LP path with HiGHS's simplex or interior-point method; (x, iterations)."""
+    info: dict[str, int] = {}
+    x, _, _, status = solve_lp_highs({**DEFAULT_HIGHS_ARGS, "solver": method}, q, a, b, nz, info)
+    if status != "Solved":
+        raise RuntimeError(f"HiGHS ({method}): {status}")
+    return x, info["simplex" if method == "simplex" else "ipm"]
 
 
 def run_problem(name: str, members: int) -> dict[str, Any]:

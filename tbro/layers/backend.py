@@ -52,12 +52,19 @@ class LayerBackend(abc.ABC):
     """Batched differentiable solver for one fixed parametrised problem."""
 
     name: str = "backend"
+    #: whether the backend implements ``smoothing`` (½ρ‖x‖² added to the objective)
+    supports_smoothing: bool = False
 
     def __init__(self, problem: cp.Problem, parameters: Sequence[cp.Parameter],
                  variables: Sequence[cp.Variable], solver_args: dict[str, Any] | None = None,
-                 residual_tol: float = DEFAULT_RESIDUAL_TOL) -> None:
+                 residual_tol: float = DEFAULT_RESIDUAL_TOL, smoothing: float = 0.0) -> None:
         if not (residual_tol > 0 and np.isfinite(residual_tol)):
             raise ValueError(f"residual_tol must be a positive finite number, got {residual_tol}")
+        if smoothing < 0 or not np.isfinite(smoothing):
+            raise ValueError(f"smoothing must be a finite number >= 0, got {smoothing}")
+        if smoothing and not self.supports_smoothing:
+            raise ValueError("smoothing is a QP-backend option (backend='qp')")
+        self.smoothing = float(smoothing)
         self.problem = problem
         self.parameters = list(parameters)
         self.variables = list(variables)
@@ -91,9 +98,7 @@ class CvxpyLayersBackend(LayerBackend):
     def __init__(self, problem: cp.Problem, parameters: Sequence[cp.Parameter],
                  variables: Sequence[cp.Variable], solver_args: dict[str, Any] | None = None,
                  residual_tol: float = DEFAULT_RESIDUAL_TOL, smoothing: float = 0.0) -> None:
-        super().__init__(problem, parameters, variables, solver_args, residual_tol)
-        if smoothing:
-            raise ValueError("smoothing is a QP-backend option (backend='qp')")
+        super().__init__(problem, parameters, variables, solver_args, residual_tol, smoothing)
         from cvxpylayers.torch import CvxpyLayer
 
         self._tau = cp.Variable(name="epigraph_value")
@@ -111,12 +116,8 @@ class CvxpyLayersBackend(LayerBackend):
 
     def _certify(self, tensors: Sequence[torch.Tensor]) -> BackendOutput:
         if self._certifier is None:
-            from tbro.layers.canonical import CanonicalProblem
-
-            qp = CanonicalProblem(self.problem, self.parameters, self.variables).dims.is_qp
-            cls = BACKENDS["qp" if qp else "conic"]
-            self._certifier = cls(self.problem, self.parameters, self.variables,
-                                  residual_tol=self.residual_tol)
+            self._certifier = make_auto_backend(self.problem, self.parameters, self.variables,
+                                                {}, self.residual_tol)
         with torch.no_grad():
             return self._certifier.solve([t.detach() for t in tensors], {})
 
@@ -218,6 +219,19 @@ class CvxpyLayersBackend(LayerBackend):
 
 BACKENDS: dict[str, type[LayerBackend]] = {"cvxpylayers": CvxpyLayersBackend}
 """Registered backends by name; :mod:`tbro.layers` adds ``"qp"`` and ``"conic"``."""
+
+
+def make_auto_backend(problem: cp.Problem, parameters: Sequence[cp.Parameter],
+                      variables: Sequence[cp.Variable], solver_args: dict[str, Any],
+                      residual_tol: float = DEFAULT_RESIDUAL_TOL,
+                      smoothing: float = 0.0) -> LayerBackend:
+    """``"qp"`` for an LP/QP, else ``"conic"`` (the QP backend refuses second-order cones)."""
+    try:
+        return BACKENDS["qp"](problem, parameters, variables, solver_args,
+                              residual_tol=residual_tol, smoothing=smoothing)
+    except SolverFailure:
+        return BACKENDS["conic"](problem, parameters, variables, solver_args,
+                                 residual_tol=residual_tol, smoothing=smoothing)
 
 
 def register_backend(name: str, cls: type[LayerBackend]) -> None:

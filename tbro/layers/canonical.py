@@ -101,6 +101,9 @@ class CanonicalProblem:
         for p in self.parameters:
             c = cols[pid_map.get(p.id, p.id)]
             self._param_slices.append(slice(c, c + p.size))
+        # parameters in column order, so that θ is built by one concatenation
+        self._param_order = sorted(range(len(self.parameters)),
+                                   key=lambda i: self._param_slices[i].start)
         vid_map = {k: v[0] for k, v in chain.compose_var_id_map().items()}
         self.var_slices = []
         for v in self.variables:
@@ -121,6 +124,9 @@ class CanonicalProblem:
         self._b_start = int(self.A_indptr[self.n])
         self.b_rows = self.A_indices[self._b_start:]
         self.A_shape = ab.shape
+        #: row / column of each structural value of A (the [A|b] values before ``_b_start``)
+        self.A_rows = self.A_indices[: self._b_start]
+        self.A_cols = np.repeat(np.arange(self.n), np.diff(self.A_indptr[: self.n + 1]))
         # P: values of the CSC structure of the (symmetric) n × n matrix, or none
         self.P_map = None
         if quad_obj and pp.reduced_P is not None and pp.reduced_P.matrix_data is not None:
@@ -129,6 +135,11 @@ class CanonicalProblem:
                 self.P_map = sp.csr_matrix(pp.reduced_P.reduced_mat)
                 pi, pptr, _ = pp.reduced_P.problem_data_index
                 self.P_indices, self.P_indptr = np.asarray(pi), np.asarray(pptr)
+                #: row / column of each structural value of P (numpy and torch, for value())
+                self.P_rows = self.P_indices
+                self.P_cols = np.repeat(np.arange(self.n), np.diff(self.P_indptr))
+                self._P_rows_t = torch.from_numpy(self.P_rows.astype(np.int64))
+                self._P_cols_t = torch.from_numpy(self.P_cols.astype(np.int64))
         self._maps_t = {k: (m, sp.csr_matrix(m.T)) for k, m in
                         (("q", self.q_map), ("A", self.A_map), ("P", self.P_map)) if m is not None}
 
@@ -137,14 +148,12 @@ class CanonicalProblem:
         """The stacked parameter vectors, shape (θ, B); each tensor has a leading batch dim."""
         b = tensors[0].shape[0]
         ref = tensors[0]
-        parts = []
-        for t, s in zip(tensors, self._param_slices, strict=True):
+        pieces = []
+        for i in self._param_order:  # concatenation keeps autograd flowing into every parameter
+            t = tensors[i]
             flat = t.reshape(b, -1) if t.ndim <= 2 else t.permute(0, *range(t.ndim - 1, 0, -1)
                                                                   ).reshape(b, -1)
-            parts.append((s, flat.T))
-        # build by concatenation in column order so autograd flows into every parameter
-        order = sorted(range(len(parts)), key=lambda i: parts[i][0].start)
-        pieces = [parts[i][1] for i in order]
+            pieces.append(flat.T)
         pieces.append(torch.ones(1, b, dtype=ref.dtype, device=ref.device))
         out = torch.cat(pieces, 0)
         assert out.shape[0] == self.theta_size
@@ -178,16 +187,8 @@ class CanonicalProblem:
 
         ``grad_a`` must be given on (a superset of) A's sparsity; entries outside it are dropped.
         """
-        ga = sp.csc_matrix(grad_a)
-        rows = self.A_indices[: self._b_start]
-        colidx = np.repeat(np.arange(self.n), np.diff(self.A_indptr[: self.n + 1]))
-        vals = np.asarray(ga[rows, colidx]).ravel()
+        vals = np.asarray(sp.csc_matrix(grad_a)[self.A_rows, self.A_cols]).ravel()
         return np.concatenate([-vals, grad_b[self.b_rows]])
-
-    def p_value_grad(self, grad_p_dense_fn: Any) -> np.ndarray:
-        """Gradient w.r.t. P's structural values given a function (rows, cols) → values."""
-        colidx = np.repeat(np.arange(self.n), np.diff(self.P_indptr))
-        return grad_p_dense_fn(self.P_indices, colidx)
 
     def recover(self, x: torch.Tensor) -> tuple[torch.Tensor, ...]:
         """Original variables (B, *shape) from canonical solutions x (B, n), Fortran order."""
@@ -205,7 +206,5 @@ class CanonicalProblem:
         """Objective ``sense · (½xᵀPx + qᵀx + d)`` per member, in torch (differentiable)."""
         v = (q[:, :-1] * x).sum(1) + q[:, -1]
         if p_vals is not None:
-            colidx = torch.from_numpy(np.repeat(np.arange(self.n), np.diff(self.P_indptr)))
-            rows = torch.from_numpy(self.P_indices.astype(np.int64))
-            v = v + 0.5 * (p_vals * x[:, rows] * x[:, colidx]).sum(1)
+            v = v + 0.5 * (p_vals * x[:, self._P_rows_t] * x[:, self._P_cols_t]).sum(1)
         return self.sense * v

@@ -99,9 +99,7 @@ class ConicBackend(LayerBackend):
     def __init__(self, problem: cp.Problem, parameters: Sequence[cp.Parameter],
                  variables: Sequence[cp.Variable], solver_args: dict[str, Any] | None = None,
                  residual_tol: float = DEFAULT_RESIDUAL_TOL, smoothing: float = 0.0) -> None:
-        super().__init__(problem, parameters, variables, solver_args, residual_tol)
-        if smoothing:
-            raise ValueError("smoothing is a QP-backend option (backend='qp')")
+        super().__init__(problem, parameters, variables, solver_args, residual_tol, smoothing)
         self.canon = CanonicalProblem(problem, parameters, variables, quad_obj=False)
         data, _, _ = problem.get_problem_data(solver=cp.SCS, solver_opts={"use_quad_obj": False})
         self._cvx_dims = data["dims"]

@@ -102,6 +102,43 @@ def highs_solver(args: dict[str, Any]) -> Any:
     return h
 
 
+def solve_lp_highs(settings: dict[str, Any], q: np.ndarray, a: sp.csc_matrix, b: np.ndarray,
+                   nz: int, info: dict[str, int] | None = None
+                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray, str]:
+    """``min qᵀx s.t. a x ≤ b`` (the first ``nz`` rows as equalities) by HiGHS.
+
+    Returns ``(x, z, s, status)`` in the solver form ``a x + s = b``: duals ``z = −y`` of
+    HiGHS's row duals, ``s`` the slack, ``status`` "Solved" or HiGHS's model status. ``info``,
+    if given, receives the simplex and interior-point iteration counts.
+    """
+    n = a.shape[1]
+    h = highs_solver(settings)
+    lp = highspy.HighsLp()
+    lp.num_col_, lp.num_row_ = n, a.shape[0]
+    lp.col_cost_ = q
+    lp.col_lower_ = np.full(n, -highspy.kHighsInf)
+    lp.col_upper_ = np.full(n, highspy.kHighsInf)
+    lower = np.full(a.shape[0], -highspy.kHighsInf)
+    lower[:nz] = b[:nz]
+    lp.row_lower_, lp.row_upper_ = lower, b.copy()
+    m = sp.csc_matrix(a)
+    lp.a_matrix_.format_ = highspy.MatrixFormat.kColwise
+    lp.a_matrix_.start_, lp.a_matrix_.index_, lp.a_matrix_.value_ = m.indptr, m.indices, m.data
+    h.passModel(lp)
+    h.run()
+    status = h.getModelStatus()
+    if info is not None:
+        hi = h.getInfo()
+        info.update(simplex=int(hi.simplex_iteration_count), ipm=int(hi.ipm_iteration_count))
+    sol = h.getSolution()
+    x = np.asarray(sol.col_value, dtype=float)
+    z = -np.asarray(sol.row_dual, dtype=float)
+    s = np.maximum(b - np.asarray(sol.row_value, dtype=float), 0.0)
+    s[:nz] = 0.0
+    ok = status == highspy.HighsModelStatus.kOptimal and x.size == n
+    return x, z, s, "Solved" if ok else str(status)
+
+
 def split_solver_args(args: dict[str, Any], default: str | None = None
                       ) -> tuple[str, dict[str, Any]]:
     """``(solver name, that solver's settings with its defaults)`` from layer solver_args."""
@@ -256,15 +293,13 @@ class _QPSolve(torch.autograd.Function):
             vf = np.zeros(canon.m)
             zf[idx] = z[idx]
             vf[idx] = v
-            rows = canon.A_indices[: canon._b_start]
-            cols = np.repeat(np.arange(canon.n), np.diff(canon.A_indptr[: canon.n + 1]))
+            rows, cols = canon.A_rows, canon.A_cols
             gad = -(zf[rows] * u[cols] + vf[rows] * x[cols])
             # the values are those of cvxpy's A = −A'
             ga[i, : canon._b_start] = -gad
             ga[i, canon._b_start :] = vf[canon.b_rows]
             if gp is not None:
-                pr = canon.P_indices
-                pc = np.repeat(np.arange(canon.n), np.diff(canon.P_indptr))
+                pr, pc = canon.P_rows, canon.P_cols
                 gp[i] = -0.5 * (u[pr] * x[pc] + x[pr] * u[pc])
         ctx.backend.last_backward_notes = notes
         ref = gx
@@ -282,14 +317,12 @@ class QPBackend(LayerBackend):
     """
 
     name = "qp"
+    supports_smoothing = True
 
     def __init__(self, problem: cp.Problem, parameters: Sequence[cp.Parameter],
                  variables: Sequence[cp.Variable], solver_args: dict[str, Any] | None = None,
                  residual_tol: float = DEFAULT_RESIDUAL_TOL, smoothing: float = 0.0) -> None:
-        super().__init__(problem, parameters, variables, solver_args, residual_tol)
-        if smoothing < 0 or not np.isfinite(smoothing):
-            raise ValueError(f"smoothing must be a finite number >= 0, got {smoothing}")
-        self.smoothing = float(smoothing)
+        super().__init__(problem, parameters, variables, solver_args, residual_tol, smoothing)
         self.canon = CanonicalProblem(problem, parameters, variables, quad_obj=True)
         if not self.canon.dims.is_qp:
             raise SolverFailure("the 'qp' backend takes LP/QP problems only; this problem has "
@@ -310,7 +343,7 @@ class QPBackend(LayerBackend):
         nz = self.canon.dims.zero
         try:
             if solver == "highs":
-                return self._solve_highs(settings, q, a, b)
+                return solve_lp_highs(settings, q, a, b, nz)
             if solver == "clarabel":
                 sol = clarabel.DefaultSolver(sp.triu(p, format="csc"), q, a, b, self._cones,
                                              clarabel_settings(settings)).solve()
@@ -329,33 +362,6 @@ class QPBackend(LayerBackend):
             if isinstance(exc, (KeyboardInterrupt, SystemExit)):
                 raise
             return None, np.zeros(0), np.zeros(0), f"raised {exc!r}"
-
-    def _solve_highs(self, settings: dict[str, Any], q: np.ndarray, a: sp.csc_matrix,
-                     b: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, str]:
-        """LP by HiGHS: rows ``a x ≤ b`` (the first ``nz`` as equalities); duals ``z = −y``."""
-        nz, n = self.canon.dims.zero, a.shape[1]
-        h = highs_solver(settings)
-        lp = highspy.HighsLp()
-        lp.num_col_, lp.num_row_ = n, a.shape[0]
-        lp.col_cost_ = q
-        lp.col_lower_ = np.full(n, -highspy.kHighsInf)
-        lp.col_upper_ = np.full(n, highspy.kHighsInf)
-        lower = np.full(a.shape[0], -highspy.kHighsInf)
-        lower[:nz] = b[:nz]
-        lp.row_lower_, lp.row_upper_ = lower, b.copy()
-        m = sp.csc_matrix(a)
-        lp.a_matrix_.format_ = highspy.MatrixFormat.kColwise
-        lp.a_matrix_.start_, lp.a_matrix_.index_, lp.a_matrix_.value_ = m.indptr, m.indices, m.data
-        h.passModel(lp)
-        h.run()
-        status = h.getModelStatus()
-        sol = h.getSolution()
-        x = np.asarray(sol.col_value, dtype=float)
-        z = -np.asarray(sol.row_dual, dtype=float)
-        s = np.maximum(b - np.asarray(sol.row_value, dtype=float), 0.0)
-        s[:nz] = 0.0
-        ok = status == highspy.HighsModelStatus.kOptimal and x.size == n
-        return x, z, s, "Solved" if ok else str(status)
 
     def solve(self, tensors: Sequence[torch.Tensor],
               solver_args: dict[str, Any]) -> BackendOutput:

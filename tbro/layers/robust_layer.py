@@ -10,8 +10,7 @@ import cvxpy as cp
 import torch
 from torch import nn
 
-from tbro.layers.backend import BACKENDS, LayerBackend, SolverFailure
-from tbro.layers.canonical import CanonicalProblem
+from tbro.layers.backend import BACKENDS, LayerBackend, SolverFailure, make_auto_backend
 from tbro.layers.residuals import DEFAULT_RESIDUAL_TOL
 
 
@@ -78,13 +77,14 @@ class RobustLayer(nn.Module):
         self.solver_args = dict(solver_args or {})
         if isinstance(backend, str) and backend != "auto" and backend not in BACKENDS:
             raise ValueError(f"backend must be 'auto' or one of {sorted(BACKENDS)}, got {backend!r}")
-        if backend == "auto":
-            backend = "qp" if CanonicalProblem(problem, params, self.variables_).dims.is_qp \
-                else "conic"
-        backend_cls = BACKENDS[backend] if isinstance(backend, str) else backend
         try:
-            self.backend = backend_cls(problem, params, self.variables_, self.solver_args,
-                                       residual_tol=residual_tol, smoothing=smoothing)
+            if backend == "auto":
+                self.backend = make_auto_backend(problem, params, self.variables_,
+                                                 self.solver_args, residual_tol, smoothing)
+            else:
+                backend_cls = BACKENDS[backend] if isinstance(backend, str) else backend
+                self.backend = backend_cls(problem, params, self.variables_, self.solver_args,
+                                           residual_tol=residual_tol, smoothing=smoothing)
         except SolverFailure as exc:
             raise ValueError(str(exc)) from exc
         self.last_failures: list[str] = []
