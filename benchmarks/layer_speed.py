@@ -1,6 +1,6 @@
 """RobustLayer speed and gradient accuracy: the default backend against cvxpylayers, same run.
 
-Problems: the storage PICNN layer, the feeder box and PICNN layers (``domains.power_grid.
+Problems: the storage PICNN layer, the feeder box and PICNN layers (``tbro_domains.power_grid.
 layer_cases``), the newsvendor box layer (``examples/newsvendor.py``'s problem) and a synthetic
 LP / QP family (n = 100, 500, 2000). For each problem and batch size (1 / 16 / 64) the forward and
 forward+backward time per instance of
@@ -37,8 +37,8 @@ import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
 import tbro  # noqa: E402
-from domains.power_grid.layer_cases import CASES, LayerCase, _line, _weights  # noqa: E402
 from tbro.io import atomic_write_json, atomic_write_text  # noqa: E402
+from tbro_domains.power_grid.layer_cases import CASES, LayerCase, _line, _weights  # noqa: E402
 
 RESULTS = Path(__file__).resolve().parent / "results"
 # one thread for both (diffcp's batch solve otherwise uses a thread pool over every core)

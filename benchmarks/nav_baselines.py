@@ -27,8 +27,8 @@ from typing import Any
 import numpy as np
 import torch
 
-from domains.navigation.agents import PolicyConfig, PPOConfig
-from domains.navigation.train import (
+from tbro_domains.navigation.agents import PolicyConfig, PPOConfig
+from tbro_domains.navigation.train import (
     METRICS,
     evaluate_splits,
     make_env_factory,

@@ -25,7 +25,7 @@ import minigrid  # noqa: E402
 import numpy as np  # noqa: E402
 from minigrid.wrappers import ImgObsWrapper  # noqa: E402
 
-import domains.navigation  # noqa: E402, F401  (registers tbro/MultiON-v0)
+import tbro_domains.navigation  # noqa: E402, F401  (registers tbro/MultiON-v0)
 
 ENV_ID = "tbro/MultiON-v0"
 RESULTS = Path(__file__).resolve().parent / "results" / "nav_env_speed.json"
@@ -170,7 +170,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         "rows": rows,
     }
     if str(args.strip):
-        from domains.navigation.env import save_episode_strip
+        from tbro_domains.navigation.env import save_episode_strip
 
         env = gym.make(ENV_ID, agent="oracleegomap", m=3, n_distractors=2)
         save_episode_strip(env, args.strip, seed=8, max_frames=8, every=4, tile_size=10)

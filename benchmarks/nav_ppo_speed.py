@@ -19,8 +19,8 @@ from pathlib import Path
 
 import torch
 
-from domains.navigation.agents import AGENTS, PolicyConfig, PPOConfig, PPOTrainer
-from domains.navigation.train import build_policy, make_env_factory
+from tbro_domains.navigation.agents import AGENTS, PolicyConfig, PPOConfig, PPOTrainer
+from tbro_domains.navigation.train import build_policy, make_env_factory
 
 RESULTS = Path(__file__).resolve().parent / "results"
 

@@ -21,10 +21,10 @@ from pathlib import Path
 import pandas as pd
 import torch
 
-from domains.power_grid.domain import PowerGridDomain
-from domains.power_grid.report import table6
 from tbro.config import parse_value
 from tbro.io import atomic_write_csv, atomic_write_json, atomic_write_text
+from tbro_domains.power_grid.domain import PowerGridDomain
+from tbro_domains.power_grid.report import table6
 
 RESULTS = Path(__file__).resolve().parent / "results"
 

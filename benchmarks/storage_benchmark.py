@@ -34,7 +34,7 @@ if str(REPO) not in sys.path:
     sys.path.insert(0, str(REPO))
 
 import tbro  # noqa: E402
-from domains.power_grid.storage.domain import (  # noqa: E402
+from tbro_domains.storage.domain import (  # noqa: E402
     StorageDomain,
     write_storage_report,
 )

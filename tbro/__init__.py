@@ -5,7 +5,7 @@ set a coverage guarantee, the decision solves a robust optimization problem over
 everything trains end to end through a differentiable optimization layer.
 """
 
-from tbro import io, provenance
+from tbro import io, provenance, report
 from tbro.aggregators import GVM, Aggregator, WeightedSum, min_norm_weights
 from tbro.calibration import (
     ConformalCalibrator,
@@ -16,19 +16,24 @@ from tbro.calibration import (
     ellipsoid_score,
 )
 from tbro.config import from_dict
+from tbro.data import AffineMap
 from tbro.domain import DataSplits, Domain, SupervisedConfig, SupervisedDomain
+from tbro.experiment import IncompleteGridError, run_experiment  # noqa: E402  (needs the above)
 from tbro.layers import LayerBackend, LayerResult, RobustLayer
 from tbro.nn import PICNN, PolyhedralLift
 from tbro.predictors import BoxPredictor, EllipsoidPredictor, PICNNPredictor, SetPredictor
 from tbro.registry import available_domains, get_domain, register_domain
 from tbro.robust import NonAffineUncertaintyError, RobustProblem, robust_counterpart
 from tbro.sets import BoxSet, EllipsoidSet, PICNNSet, PolyhedralSet, UncertaintySet
-from tbro.training import E2ETrainer, ETOTrainer, TrainConfig, evaluate
+from tbro.task import NominalProblem, RobustTask
+from tbro.training import DecisionTask, E2ETrainer, ETOTrainer, TrainConfig, evaluate
 
 __version__ = "0.1.0"
 
 __all__ = [
-    "GVM", "PICNN", "Aggregator", "BoxPredictor", "BoxSet", "ConformalCalibrator", "DataSplits",
+    "AffineMap", "DecisionTask", "IncompleteGridError", "NominalProblem", "RobustTask", "report",
+    "run_experiment", "GVM", "PICNN", "Aggregator", "BoxPredictor", "BoxSet", "ConformalCalibrator",
+    "DataSplits",
     "Domain", "E2ETrainer", "ETOTrainer", "EllipsoidPredictor", "EllipsoidSet", "LayerBackend",
     "LayerResult", "NonAffineUncertaintyError", "PICNNPredictor", "PICNNSet", "PolyhedralLift",
     "PolyhedralSet", "RobustLayer", "RobustProblem", "SetPredictor", "SupervisedConfig",

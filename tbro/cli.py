@@ -90,6 +90,14 @@ def main(argv: list[str] | None = None) -> int:
     run.add_argument("--threads", type=int, default=1,
                      help="torch intra-op threads (default 1: tbro's work is many small solves, "
                           "where extra threads only contend; 0 keeps torch's default)")
+    run.add_argument("--executor", default="inline", choices=["inline", "process", "ray"],
+                     help="where the grid's cells run: this process (default), a local process "
+                          "pool, or Ray (pip install 'tbro[ray]')")
+    run.add_argument("--workers", type=int, default=None,
+                     help="parallel cells for --executor process / ray (default 2; "
+                          "--workers N alone implies --executor process)")
+    run.add_argument("--address", default=None,
+                     help="Ray cluster address for --executor ray (default: start a local Ray)")
     args, extra = parser.parse_known_args(argv)
     if args.cmd == "list":
         if extra:
@@ -118,11 +126,40 @@ def main(argv: list[str] | None = None) -> int:
     stamp = _dt.datetime.now().strftime("%Y%m%d-%H%M%S")
     run_dir = Path(args.out or f"runs/{cls.name}-{args.preset}-{stamp}")
     print(f"tbro: running {cls.name} (preset {args.preset}) into {run_dir}", flush=True)
+    executor = args.executor
+    if args.workers is not None and executor == "inline" and args.workers > 1:
+        executor = "process"
+    workers = args.workers or (1 if executor == "inline" else 2)
+    if workers < 1:
+        print("error: --workers must be >= 1", file=sys.stderr)
+        return 2
+    run_kw: dict[str, Any] = {}
+    if executor != "inline" or args.address:
+        from tbro.domain import SupervisedDomain
+
+        if not isinstance(domain, SupervisedDomain):
+            print(f"error: --executor/--workers/--address apply to supervised domains; "
+                  f"{cls.name} runs in-process", file=sys.stderr)
+            return 2
+        run_kw = {"executor": executor, "workers": workers, "address": args.address,
+                  "threads": args.threads}
+    elif hasattr(domain, "task"):  # supervised: jobs pin the thread count themselves
+        run_kw = {"threads": args.threads}
     try:
-        result = domain.run(run_dir, progress=not args.no_progress)
+        result = domain.run(run_dir, progress=not args.no_progress, **run_kw)
     except FileNotFoundError as exc:  # e.g. a data file that is not there: no traceback
         print(f"error: {exc}", file=sys.stderr)
         return 2
+    except (ValueError, ImportError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    except RuntimeError as exc:
+        from tbro.experiment import IncompleteGridError
+
+        if not isinstance(exc, IncompleteGridError):
+            raise
+        print(f"error: {exc}", file=sys.stderr)
+        return 1
     table = run_dir / "summary.md"
     if table.exists():
         print(table.read_text())

@@ -1,10 +1,12 @@
-"""Feature scaling shared by domains: statistics from the training split only (no leakage)."""
+"""Feature scaling shared by domains (statistics from the training split only, no leakage) and
+the affine map from a predictor's units to a problem's units."""
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 
 import numpy as np
+import torch
 
 
 @dataclass(frozen=True)
@@ -42,3 +44,39 @@ class Standardizer:
 
     def inverse(self, z: np.ndarray) -> np.ndarray:
         return np.asarray(z, dtype=np.float64) * self.std + self.mean
+
+
+@dataclass(frozen=True)
+class AffineMap:
+    """Per-coordinate map ``y = shift + scale ⊙ u`` from a predictor's units to the problem's.
+
+    A domain whose predictor works in standardised units ``u`` and whose robust problem is in
+    physical units ``y`` puts one of these on its :class:`tbro.DataSplits` (``target_map``);
+    the core then maps every predicted set exactly (the image of the set is the set of the
+    images) before it reaches the robust layer, and maps true targets for the task loss.
+    """
+
+    shift: torch.Tensor
+    scale: torch.Tensor
+
+    def __post_init__(self) -> None:
+        shift = torch.as_tensor(self.shift, dtype=torch.float64)
+        scale = torch.as_tensor(self.scale, dtype=torch.float64)
+        if shift.ndim != 1 or scale.shape != shift.shape:
+            raise ValueError(f"shift and scale must be 1-D of equal length, got shapes "
+                             f"{tuple(shift.shape)} and {tuple(scale.shape)}")
+        if not (torch.isfinite(shift).all() and torch.isfinite(scale).all()):
+            raise ValueError("shift and scale must be finite")
+        if not bool((scale > 0).all()):
+            raise ValueError("scale must be positive")
+        object.__setattr__(self, "shift", shift)
+        object.__setattr__(self, "scale", scale)
+
+    @classmethod
+    def from_standardizer(cls, s: Standardizer) -> AffineMap:
+        """The inverse of a fitted :class:`Standardizer` (standardised -> original units)."""
+        return cls(torch.as_tensor(np.asarray(s.mean, float)), torch.as_tensor(np.asarray(s.std, float)))
+
+    def __call__(self, u: torch.Tensor) -> torch.Tensor:
+        """``shift + scale ⊙ u`` in ``u``'s dtype."""
+        return self.shift.to(u.dtype) + self.scale.to(u.dtype) * u

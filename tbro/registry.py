@@ -46,6 +46,8 @@ def _load_target(target: str) -> type[Domain]:
     cls = getattr(module, attr, None)
     if not (isinstance(cls, type) and issubclass(cls, Domain)):
         raise ValueError(f"{target!r} does not name a tbro Domain class")
+    if mod_name.endswith(".py"):  # worker processes re-load it from the same file
+        cls.__tbro_target__ = f"{Path(mod_name).resolve()}:{attr}"
     return cls
 
 

@@ -9,7 +9,7 @@ def register_envs() -> None:
     import gymnasium as gym
 
     if ENV_ID not in gym.registry:
-        gym.register(id=ENV_ID, entry_point="domains.navigation.env.multion:MultiONEnv")
+        gym.register(id=ENV_ID, entry_point="tbro_domains.navigation.env.multion:MultiONEnv")
 
 
 try:

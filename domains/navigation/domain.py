@@ -26,8 +26,9 @@ import torch
 from tqdm.auto import tqdm
 
 import tbro
-from domains.navigation.agents import AGENTS, PolicyConfig, PPOConfig
-from domains.navigation.train import (
+from tbro.io import atomic_torch_save, atomic_write_csv, atomic_write_json, atomic_write_text
+from tbro_domains.navigation.agents import AGENTS, PolicyConfig, PPOConfig
+from tbro_domains.navigation.train import (
     METRICS,
     aggregate_seeds,
     evaluate_splits,
@@ -37,7 +38,6 @@ from domains.navigation.train import (
     total_updates_for,
     train_seed,
 )
-from tbro.io import atomic_torch_save, atomic_write_csv, atomic_write_json, atomic_write_text
 
 EVAL_SPLITS = ("train", "val", "test", "test_family")
 #: config keys that do not change training (so they may differ on a resume)

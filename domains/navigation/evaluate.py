@@ -1,6 +1,6 @@
 """Re-evaluate the trained policies of a ``tbro run navigation`` folder on any split.
 
-    python -m domains.navigation.evaluate RUN_DIR [--splits test,test_family] [--episodes 200]
+    python -m tbro_domains.navigation.evaluate RUN_DIR [--splits test,test_family] [--episodes 200]
 
 With the run's own splits, episode count and seeds this reproduces ``seed_S/eval_metrics.json``
 exactly (evaluation is seeded by ``10_000 + seed``).
@@ -15,15 +15,15 @@ from typing import Any
 
 import torch
 
-from domains.navigation.domain import NavigationConfig
-from domains.navigation.train import (
+from tbro.config import from_dict
+from tbro_domains.navigation.domain import NavigationConfig
+from tbro_domains.navigation.train import (
     METRICS,
     aggregate_seeds,
     build_policy,
     evaluate_splits,
     make_env_factory,
 )
-from tbro.config import from_dict
 
 
 def evaluate_run(

@@ -15,7 +15,7 @@ import gymnasium as gym
 import numpy as np
 import torch
 
-from domains.navigation.agents import (
+from tbro_domains.navigation.agents import (
     NavPolicy,
     PolicyActor,
     PolicyConfig,
@@ -42,7 +42,7 @@ def make_env_factory(
     render_mode: str | None = None,
 ) -> Callable[[], gym.Env]:
     """A zero-argument constructor of ``tbro/MultiON-v0`` for the env-side ``agent`` input."""
-    import domains.navigation  # noqa: F401  (registers the env id)
+    import tbro_domains.navigation  # noqa: F401  (registers the env id)
 
     env_agent, _, _ = agent_spec(agent)
     kwargs = dict(env_kwargs or {})
@@ -182,7 +182,7 @@ def save_episode_render(
     policy: NavPolicy, make_render_env: Callable[[], gym.Env], path: Path, seed: int
 ) -> Path:
     """Write a PNG strip of one evaluation episode (egocentric RGB, depth, top-down view)."""
-    from domains.navigation.env.visualize import save_episode_strip
+    from tbro_domains.navigation.env.visualize import save_episode_strip
 
     env = make_render_env()
     try:

@@ -26,7 +26,7 @@ import cvxpy as cp
 import numpy as np
 import torch
 
-from .feeder import Feeder, LinDistFlow
+from tbro_domains.power_grid.feeder import Feeder, LinDistFlow
 
 
 @dataclass

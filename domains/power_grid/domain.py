@@ -10,7 +10,6 @@ metrics are in physical units: prediction MSE in ($/MWh)^2 and task loss in $ pe
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, ClassVar
@@ -20,12 +19,18 @@ import pandas as pd
 import torch
 
 import tbro
-from tbro.io import atomic_write_csv, atomic_write_json, atomic_write_text
-
-from .data import FEATURES, Standardiser, chronological_split, generate_series, make_windows
-from .dispatch import DispatchModel, DispatchProblem
-from .feeder import Feeder, default_feeder
-from .model import IrregularLSTM
+from tbro.io import atomic_write_text
+from tbro.report import write_table
+from tbro_domains.power_grid.data import (
+    FEATURES,
+    Standardiser,
+    chronological_split,
+    generate_series,
+    make_windows,
+)
+from tbro_domains.power_grid.dispatch import DispatchModel
+from tbro_domains.power_grid.feeder import Feeder, default_feeder
+from tbro_domains.power_grid.model import IrregularLSTM
 
 SET_KINDS = ("box", "picnn")
 
@@ -54,11 +59,10 @@ class PowerGridConfig(tbro.SupervisedConfig):
     feeder_json: str = ""
     plot_days: int = 7
 
+    set_kinds: ClassVar[tuple[str, ...]] = SET_KINDS
+
     def __post_init__(self) -> None:
         super().__post_init__()
-        bad = [s for s in self.sets if s not in SET_KINDS]
-        if bad:
-            raise ValueError(f"sets must be drawn from {list(SET_KINDS)}, got {bad}")
         if self.horizon < 1:
             raise ValueError(f"horizon must be >= 1, got {self.horizon}")
         if self.history < 2:
@@ -107,18 +111,16 @@ class PowerGridDomain(tbro.SupervisedDomain):
         c = self.config
         self.feeder: Feeder = Feeder.from_json(c.feeder_json) if c.feeder_json else default_feeder()
         self._splits: tbro.DataSplits | None = None
-        self._layers: dict[str, tuple[tbro.RobustLayer, DispatchProblem]] = {}
-        self.price_mean = math.nan
-        self.price_scale = math.nan
-        self.model: DispatchModel | None = None
-        self.origins: dict[str, np.ndarray] = {}
+        self._models: dict[tuple[float, float], DispatchModel] = {}
+        self._task: tbro.RobustTask | None = None
         self._references: dict[str, float] | None = None
 
     # ------------------------------------------------------------------------------------- data
     def data(self, seed: int = 0) -> tbro.DataSplits:
         """Chronological splits of the synthetic series (``config.data_seed``; the same for every
         training seed, so seeds vary only the networks). X standardised per feature, Y as
-        standardised prices, both with training statistics only."""
+        standardised prices, both with training statistics only; ``info`` carries the price
+        standardisation (``price_mean``, ``price_scale``) and each split's window ``origins``."""
         if self._splits is not None:
             return self._splits
         c = self.config
@@ -130,7 +132,6 @@ class PowerGridDomain(tbro.SupervisedDomain):
         tr = parts[0]
         xs = Standardiser.fit(X[tr])
         mu, sd = float(Y[tr].mean()), float(Y[tr].std())
-        self._set_price_standardisation(mu, sd)
 
         def pack(sl: slice) -> tuple[torch.Tensor, torch.Tensor]:
             return (
@@ -139,107 +140,84 @@ class PowerGridDomain(tbro.SupervisedDomain):
             )
 
         names = ("train", "cal", "val", "test")
-        self.origins = {n: origins[p] for n, p in zip(names, parts, strict=True)}
-        self._splits = tbro.DataSplits(*(pack(p) for p in parts))
+        info = {"price_mean": mu, "price_scale": sd,
+                "origins": {n: origins[p] for n, p in zip(names, parts, strict=True)}}
+        self._splits = tbro.DataSplits(*(pack(p) for p in parts), info=info)
         return self._splits
 
-    def _set_price_standardisation(self, mu: float, sd: float) -> None:
-        self.price_mean, self.price_scale = mu, sd
-        self.model = DispatchModel(
-            self.feeder,
-            horizon=self.config.horizon,
-            price_mean=mu,
-            price_scale=sd,
-            reg=self.config.reg,
-        )
-        self._layers = {}
-        self._references = None
+    def _sp(self, splits: tbro.DataSplits | None) -> tbro.DataSplits:
+        return self.data() if splits is None else splits
 
-    def to_price(self, y: torch.Tensor) -> torch.Tensor:
+    def dispatch_model(self, splits: tbro.DataSplits | None = None) -> DispatchModel:
+        """The dispatch problem's constant matrices for the price standardisation of ``splits``."""
+        info = self._sp(splits).info
+        key = (info["price_mean"], info["price_scale"])
+        if key not in self._models:
+            self._models[key] = DispatchModel(self.feeder, horizon=self.config.horizon,
+                                              price_mean=key[0], price_scale=key[1],
+                                              reg=self.config.reg)
+        return self._models[key]
+
+    @property
+    def model(self) -> DispatchModel:
+        """The dispatch model of this domain's data (the same for every seed)."""
+        return self.dispatch_model()
+
+    @property
+    def price_mean(self) -> float:
+        return float(self.data().info["price_mean"])
+
+    @property
+    def price_scale(self) -> float:
+        return float(self.data().info["price_scale"])
+
+    @property
+    def origins(self) -> dict[str, np.ndarray]:
+        return self.data().info["origins"]
+
+    def to_price(self, y: torch.Tensor, splits: tbro.DataSplits | None = None) -> torch.Tensor:
         """Standardised prices -> $/MWh."""
-        return self.price_mean + self.price_scale * y
+        info = self._sp(splits).info
+        return info["price_mean"] + info["price_scale"] * y
 
     # ------------------------------------------------------------------------------------- model
-    def make_predictor(self, set_kind: str) -> tbro.SetPredictor:
+    def make_predictor(self, set_kind: str,
+                       splits: tbro.DataSplits | None = None) -> tbro.SetPredictor:
         c = self.config
         backbone = IrregularLSTM(len(FEATURES), hidden=c.hidden, dt_column=FEATURES.index("dt"))
         if set_kind == "box":
             return tbro.BoxPredictor(backbone, backbone.feat_dim, c.horizon)
         if set_kind == "picnn":
-            self._require_data()
+            info = self._sp(splits).info
+            mu, sd = info["price_mean"], info["price_scale"]
             # physical price bounds keep the set compact: 0 <= y <= 10 * mean price
-            lower = (0.0 - self.price_mean) / self.price_scale
-            upper = (10.0 * self.price_mean - self.price_mean) / self.price_scale
             return tbro.PICNNPredictor(
                 backbone,
                 backbone.feat_dim,
                 c.horizon,
                 hidden=c.picnn_hidden,
                 n_layers=c.picnn_layers,
-                lower=lower,
-                upper=upper,
+                lower=(0.0 - mu) / sd,
+                upper=(10.0 * mu - mu) / sd,
             )
         raise ValueError(f"set_kind must be one of {list(SET_KINDS)}, got {set_kind!r}")
 
-    def _require_data(self) -> None:
-        if self.model is None:
-            self.data()
+    def nominal(self, splits: tbro.DataSplits | None = None) -> tbro.NominalProblem:
+        """The dispatch problem, prices in standardised units (the map is inside the problem)."""
+        nominal = self.dispatch_model(splits).build()
+        return tbro.NominalProblem(nominal.problem, uncertain=nominal.price,
+                                   variables=[nominal.x_ch, nominal.x_dis])
 
-    def layer(self, set_kind: str) -> tuple[tbro.RobustLayer, DispatchProblem]:
-        """The robust dispatch layer for ``set_kind`` (built once, then cached)."""
-        self._require_data()
-        if set_kind not in self._layers:
-            assert self.model is not None
-            nominal = self.model.build()
-            if set_kind == "box":
-                uset: tbro.UncertaintySet = tbro.BoxSet(self.config.horizon)
-            elif set_kind == "picnn":
-                uset = self.make_predictor("picnn").make_set()
-            else:
-                raise ValueError(f"set_kind must be one of {list(SET_KINDS)}, got {set_kind!r}")
-            rp = tbro.robust_counterpart(nominal.problem, uncertain=nominal.price, uset=uset)
-            layer = tbro.RobustLayer.from_robust(rp, variables=[nominal.x_ch, nominal.x_dis])
-            self._layers[set_kind] = (layer, nominal)
-        return self._layers[set_kind]
-
-    def decide(
-        self, set_kind: str, set_params: tuple[torch.Tensor, ...], x: torch.Tensor | None = None
-    ) -> tbro.LayerResult:
-        """Robust dispatch for a batch of sets in standardised price units.
-
-        Box: ``(center (B, T), radius (B, T) >= 0)``; PICNN: ``(A, b)`` of the lifted polyhedron.
-        """
-        T = self.config.horizon
-        params = tuple(torch.as_tensor(p) for p in set_params)
-        names = ("center", "radius") if set_kind == "box" else ("A", "b")
-        if len(params) != 2:
-            raise ValueError(f"set_params must be ({', '.join(names)}), got {len(params)} tensors")
-        for nm, p in zip(names, params, strict=True):
-            if not bool(torch.isfinite(p).all()):
-                raise ValueError(f"set_params {nm} contains NaN or inf values")
-        if set_kind == "box":
-            for nm, p in zip(names, params, strict=True):
-                if p.shape[-1] != T:
-                    raise ValueError(
-                        f"set_params {nm} must have horizon {T} in its last "
-                        f"dimension, got shape {tuple(p.shape)}"
-                    )
-            if bool((params[1] < 0).any()):
-                raise ValueError("set_params radius must be nonnegative")
-        layer, _ = self.layer(set_kind)
-        return layer(*(p.to(torch.float64) for p in params))
-
-    def task_loss(
-        self, y: torch.Tensor, result: tbro.LayerResult, x: torch.Tensor | None = None
-    ) -> torch.Tensor:
+    def task_loss(self, y: torch.Tensor, result: tbro.LayerResult, x: torch.Tensor | None = None,
+                  splits: tbro.DataSplits | None = None) -> torch.Tensor:
         """Realised cost of the dispatch under the true prices (standardised ``y``), in units of
         ``config.task_scale`` dollars (energy cost + the dispatch regulariser), shape (B,)."""
-        return self.realised_cost_usd(y, result) / self.config.task_scale
+        return self.realised_cost_usd(y, result, splits) / self.config.task_scale
 
-    def realised_cost_usd(self, y: torch.Tensor, result: tbro.LayerResult) -> torch.Tensor:
+    def realised_cost_usd(self, y: torch.Tensor, result: tbro.LayerResult,
+                          splits: tbro.DataSplits | None = None) -> torch.Tensor:
         """Realised cost in $ of ``result``'s dispatch under the true standardised prices ``y``."""
-        self._require_data()
-        assert self.model is not None
+        model = self.dispatch_model(splits)
         y = torch.as_tensor(y)
         if y.shape[-1] != self.config.horizon:
             raise ValueError(
@@ -248,24 +226,47 @@ class PowerGridDomain(tbro.SupervisedDomain):
         if not bool(torch.isfinite(y).all()):
             raise ValueError("y (true prices) contains NaN or inf values")
         x_ch, x_dis = result.solution
-        p_ch, p_dis = self.model.powers(x_ch, x_dis)
-        prices = self.to_price(y.to(p_ch.dtype))
+        p_ch, p_dis = model.powers(x_ch, x_dis)
+        prices = self.to_price(y.to(p_ch.dtype), splits)
         if prices.ndim == 1:
             prices, p_ch, p_dis = prices[None], p_ch[None], p_dis[None]
-            return self.model.realised_cost(prices, p_ch, p_dis)[0]
-        return self.model.realised_cost(prices, p_ch, p_dis)
+            return model.realised_cost(prices, p_ch, p_dis)[0]
+        return model.realised_cost(prices, p_ch, p_dis)
+
+    # ---------------------------------------------------------------------- conveniences
+    def set_of(self, set_kind: str) -> tbro.UncertaintySet:
+        """The predictor set of ``set_kind`` (built without touching torch's global RNG)."""
+        with torch.random.fork_rng():
+            return self.make_predictor(set_kind).make_set()
+
+    def default_task(self) -> tbro.RobustTask:
+        """The robust task of this domain's data (the same for every seed), built once."""
+        if self._task is None:
+            self._task = self.task(self.data())
+        return self._task
+
+    def layer(self, set_kind: str) -> tbro.RobustLayer:
+        """The robust dispatch layer for ``set_kind`` (built once, then cached)."""
+        return self.default_task().layer(self.set_of(set_kind))
+
+    def decide(self, set_kind: str, set_params: tuple[torch.Tensor, ...],
+               x: torch.Tensor | None = None) -> tbro.LayerResult:
+        """Robust dispatch for a batch of sets in standardised price units.
+
+        Box: ``(center (B, T), radius (B, T) >= 0)``; PICNN: ``(A, b)`` of the lifted polyhedron.
+        """
+        return self.default_task().decide(self.set_of(set_kind), set_params, x)
 
     # ------------------------------------------------------------------------------------- run
-    def extra_metrics(self, set_kind, model, splits, alpha) -> dict[str, float]:
+    def extra_metrics(self, set_kind, model, splits, alpha, task) -> dict[str, float]:
         """Test-split references in $ per day: idle batteries (no decision) and the
         perfect-foresight dispatch (the best any predictor could do); computed once."""
-        self._require_data()
-        assert self.model is not None
         if self._references is None:
-            y = self.to_price(splits.test[1].to(torch.float64))
+            m = self.dispatch_model(splits)
+            y = self.to_price(splits.test[1].to(torch.float64), splits)
             self._references = {
-                "extra_idle_cost_usd": float(self.model.no_battery_cost(y).mean()),
-                "extra_oracle_cost_usd": float(self.model.perfect_foresight_cost(y.numpy()).mean()),
+                "extra_idle_cost_usd": float(m.no_battery_cost(y).mean()),
+                "extra_oracle_cost_usd": float(m.perfect_foresight_cost(y.numpy()).mean()),
             }
         return dict(self._references)
 
@@ -273,12 +274,10 @@ class PowerGridDomain(tbro.SupervisedDomain):
         self, run_dir: Path, results: pd.DataFrame, summary: pd.DataFrame, models: dict, splits: dict
     ) -> None:
         """Table 6 in physical units (CSV, JSON, markdown) and the band and dispatch plots."""
-        from .report import dispatch_plot, price_band_plot, table6
+        from tbro_domains.power_grid.report import dispatch_plot, price_band_plot, table6
 
         table, md = table6(results, self.price_scale, self.config.task_scale)
-        atomic_write_csv(run_dir / "table6.csv", table)
-        atomic_write_json(run_dir / "table6.json", table.to_dict("records"))
-        atomic_write_text(run_dir / "table6.md", md + "\n")
+        write_table(run_dir / "table6", table, md)
         # the CLI prints summary.md: put the physical-units table first, the core's table after it
         core = (run_dir / "summary.md").read_text() if (run_dir / "summary.md").exists() else ""
         atomic_write_text(

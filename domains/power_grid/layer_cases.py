@@ -17,9 +17,9 @@ import numpy as np
 import torch
 
 import tbro
-from domains.power_grid.dispatch import DispatchModel
-from domains.power_grid.feeder import default_feeder
-from domains.power_grid.storage.problem import BatteryParams, battery_problem
+from tbro_domains.power_grid.dispatch import DispatchModel
+from tbro_domains.power_grid.feeder import default_feeder
+from tbro_domains.storage.problem import BatteryParams, battery_problem
 
 T = 24
 _H = np.arange(T)

@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .feeder import PHASE_VECTOR, Feeder
+from tbro_domains.power_grid.feeder import PHASE_VECTOR, Feeder
 
 
 @dataclass(frozen=True)

@@ -10,19 +10,20 @@ import pandas as pd
 import torch
 
 import tbro
+from tbro.report import Column, format_table, pyplot, save_figure, summarize
 
 if TYPE_CHECKING:
-    from .domain import PowerGridDomain
+    from tbro_domains.power_grid.domain import PowerGridDomain
 
 METHOD_LABELS = {"eto": "ETO", "e2e": "NeuRO (0.8/0.2)", "e2e_gvm": "NeuRO-GVM"}
 
 
 COLUMNS = (
-    ("mse_usd2", "prediction MSE ($/MWh)^2", ".1f"),
-    ("task_loss_usd", "task loss ($/day)", ".1f"),
-    ("savings_usd", "savings vs idle ($/day)", ".1f"),
-    ("regret_usd", "regret vs oracle ($/day)", ".1f"),
-    ("coverage", "coverage", ".3f"),
+    Column("mse_usd2", "prediction MSE ($/MWh)^2", ".1f"),
+    Column("task_loss_usd", "task loss ($/day)", ".1f"),
+    Column("savings_usd", "savings vs idle ($/day)", ".1f"),
+    Column("regret_usd", "regret vs oracle ($/day)", ".1f"),
+    Column("coverage", "coverage", ".3f"),
 )
 
 
@@ -37,24 +38,9 @@ def table6(results: pd.DataFrame, price_scale: float, task_scale: float) -> tupl
         r["savings_usd"] = r["extra_idle_cost_usd"] - r["task_loss_usd"]
     if "extra_oracle_cost_usd" in r:
         r["regret_usd"] = r["task_loss_usd"] - r["extra_oracle_cost_usd"]
-    cols = [c for c in COLUMNS if c[0] in r]
-    g = r.groupby(["set", "method", "alpha"], sort=False)
-    out = g[[c[0] for c in cols]].agg(["mean", "std"])
-    out.columns = [f"{m}_{s}" for m, s in out.columns]
-    out["seeds"] = g.size()
-    out = out.reset_index()
-    head = ["set", "method", "alpha", *(c[1] for c in cols), "seeds"]
-    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
-    for _, row in out.iterrows():
-        cells = [str(row["set"]), METHOD_LABELS.get(row["method"], row["method"])]
-        cells.append(f"{row['alpha']:g}")
-        for key, _, fmt in cols:
-            sd = row[f"{key}_std"]
-            sd = 0.0 if pd.isna(sd) else sd
-            cells.append(f"{row[f'{key}_mean']:{fmt}} ± {sd:{fmt}}")
-        cells.append(str(int(row["seeds"])))
-        lines.append("| " + " | ".join(cells) + " |")
-    return out, "\n".join(lines)
+    keys = [c.key for c in COLUMNS if c.key in r]
+    out = summarize(r[["seed", "set", "method", "alpha", *keys]], metrics=keys)
+    return out, format_table(out, COLUMNS, labels={"method": METHOD_LABELS})
 
 
 def _calibrated_boxes(
@@ -75,10 +61,7 @@ def price_band_plot(
     path: Path,
 ) -> None:
     """True test prices with each method's calibrated box band over ``plot_days`` days."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     days = min(domain.config.plot_days, len(splits.test[0]))
     X, Y = splits.test[0][:days], splits.test[1][:days]
@@ -100,8 +83,7 @@ def price_band_plot(
         ax.legend(loc="upper left", fontsize=8, ncol=3)
     axes[-1, 0].set_xlabel("hour of the test period")
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    save_figure(fig, path)
 
 
 def dispatch_plot(
@@ -112,12 +94,8 @@ def dispatch_plot(
     path: Path,
 ) -> None:
     """SOC of every battery and the substation import per hour on the first test day."""
-    import matplotlib
+    plt = pyplot()
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    assert domain.model is not None
     m = domain.model
     x, y = splits.test[0][:1], splits.test[1][:1]
     fig, (ax_p, ax_soc, ax_imp) = plt.subplots(3, 1, figsize=(9, 8), sharex=True)
@@ -155,5 +133,4 @@ def dispatch_plot(
     for ax in (ax_p, ax_soc, ax_imp):
         ax.legend(fontsize=8)
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    save_figure(fig, path)

@@ -7,6 +7,7 @@ from collections.abc import Sequence
 
 import cvxpy as cp
 import numpy as np
+import torch
 
 
 class UncertaintySet(abc.ABC):
@@ -63,6 +64,32 @@ class UncertaintySet(abc.ABC):
                 raise ValueError(f"{p.name()} contains NaN or inf values")
             out.append(a)
         return out
+
+    @abc.abstractmethod
+    def image(self, shift: np.ndarray | None = None,
+              scale: np.ndarray | None = None) -> UncertaintySet:
+        """A fresh set of the same family for the image ``{shift + scale ⊙ u : u ∈ Ω}``.
+
+        Without a map (both ``None``) this is a fresh copy with new cvxpy parameters.
+        """
+
+    @abc.abstractmethod
+    def image_params(self, params: Sequence[torch.Tensor], shift: torch.Tensor,
+                     scale: torch.Tensor) -> tuple[torch.Tensor, ...]:
+        """Batched parameters of the image set under ``y = shift + scale ⊙ u`` (exact, differentiable)."""
+
+    def with_bounds(self, lower: np.ndarray | float | None,
+                    upper: np.ndarray | float | None) -> UncertaintySet:
+        """The set intersected with known data bounds where the family needs them to be compact.
+
+        Box and ellipsoid sets are bounded as predicted and are returned unchanged; polyhedral
+        (PICNN) sets add the bounds (see :class:`tbro.PICNNSet`).
+        """
+        return self
+
+    def signature(self) -> tuple:
+        """A hashable description of the set's structure: equal signatures share one layer."""
+        return (type(self).__name__, self.n)
 
     def __repr__(self) -> str:
         return f"{type(self).__name__}(n={self.n})"

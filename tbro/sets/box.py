@@ -2,8 +2,11 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import cvxpy as cp
 import numpy as np
+import torch
 
 from tbro.sets.base import UncertaintySet
 
@@ -36,3 +39,12 @@ class BoxSet(UncertaintySet):
         if (r < 0).any():
             raise ValueError("box_radius must be non-negative")
         return bool(np.all(np.abs(np.asarray(u, dtype=float) - c) <= r + tol))
+
+    def image(self, shift: np.ndarray | None = None, scale: np.ndarray | None = None) -> BoxSet:
+        return BoxSet(self.n)
+
+    def image_params(self, params: Sequence[torch.Tensor], shift: torch.Tensor,
+                     scale: torch.Tensor) -> tuple[torch.Tensor, ...]:
+        """``(c, r) -> (shift + scale ⊙ c, scale ⊙ r)``."""
+        c, r = params
+        return shift + scale * c, scale * r

@@ -2,8 +2,11 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import cvxpy as cp
 import numpy as np
+import torch
 
 from tbro.sets.base import UncertaintySet
 
@@ -36,3 +39,13 @@ class EllipsoidSet(UncertaintySet):
         w, *_ = np.linalg.lstsq(L, np.asarray(u, dtype=float) - mu, rcond=None)
         resid = np.linalg.norm(L @ w - (np.asarray(u, dtype=float) - mu))
         return bool(np.linalg.norm(w) <= 1 + tol and resid <= tol * max(1.0, np.abs(L).max()))
+
+    def image(self, shift: np.ndarray | None = None,
+              scale: np.ndarray | None = None) -> EllipsoidSet:
+        return EllipsoidSet(self.n)
+
+    def image_params(self, params: Sequence[torch.Tensor], shift: torch.Tensor,
+                     scale: torch.Tensor) -> tuple[torch.Tensor, ...]:
+        """``(μ, L) -> (shift + scale ⊙ μ, diag(scale) L)``."""
+        m, L = params
+        return shift + scale * m, scale.unsqueeze(-1) * L

@@ -3,8 +3,11 @@ intersected with bounds ``lower ≤ u ≤ upper`` or the probability simplex."""
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import cvxpy as cp
 import numpy as np
+import torch
 
 from tbro.sets.base import UncertaintySet
 
@@ -102,6 +105,52 @@ class PICNNSet(UncertaintySet):
         prob = cp.Problem(cp.Minimize(slack), [A[:, self.n:] @ s - slack <= b - A[:, : self.n] @ u])
         prob.solve(solver=cp.CLARABEL)
         return bool(prob.status in ("optimal", "optimal_inaccurate") and prob.value <= tol)
+
+    def _like(self, lower: np.ndarray | None, upper: np.ndarray | None) -> PICNNSet:
+        return PICNNSet(self.n, self.n_rows, self.n_aux, lower=lower, upper=upper,
+                        simplex=self.simplex, compact=self.compact)
+
+    def image(self, shift: np.ndarray | None = None,
+              scale: np.ndarray | None = None) -> PICNNSet:
+        """The image set; bounds map with the data (``lower' = shift + scale ⊙ lower``)."""
+        if shift is None and scale is None:
+            return self._like(self.lower, self.upper)
+        if self.simplex:
+            raise ValueError("a simplex-constrained PICNNSet has no affine image of the same "
+                             "family; map the data before building the set instead")
+        shift = np.broadcast_to(np.asarray(0.0 if shift is None else shift, float), (self.n,))
+        scale = np.broadcast_to(np.asarray(1.0 if scale is None else scale, float), (self.n,))
+        lo = None if self.lower is None else shift + scale * self.lower
+        up = None if self.upper is None else shift + scale * self.upper
+        return self._like(lo, up)
+
+    def image_params(self, params: Sequence[torch.Tensor], shift: torch.Tensor,
+                     scale: torch.Tensor) -> tuple[torch.Tensor, ...]:
+        """``A_u u + A_s s ≤ b  ->  (A_u / scale) y + A_s s ≤ b + A_u (shift / scale)``."""
+        A, b = params
+        A_u = A[..., : self.n]
+        A_new = torch.cat([A_u / scale, A[..., self.n:]], dim=-1)
+        b_new = b + torch.einsum("...mn,n->...m", A_u, shift / scale)
+        return A_new, b_new
+
+    def with_bounds(self, lower: np.ndarray | float | None,
+                    upper: np.ndarray | float | None) -> PICNNSet:
+        """Intersect with ``lower ≤ u ≤ upper`` (the tighter of these and the set's own bounds)."""
+        def tighter(own, new, pick):
+            if new is None:
+                return own
+            new = np.broadcast_to(np.asarray(new, float), (self.n,)).copy()
+            return new if own is None else pick(own, new)
+
+        return self._like(tighter(self.lower, lower, np.maximum),
+                          tighter(self.upper, upper, np.minimum))
+
+    def signature(self) -> tuple:
+        def key(a):
+            return None if a is None else tuple(float(v) for v in a)
+
+        return (type(self).__name__, self.n, self.n_rows, self.n_aux, key(self.lower),
+                key(self.upper), self.simplex, self.compact)
 
 
 PolyhedralSet = PICNNSet

@@ -1,4 +1,7 @@
-"""ETO and end-to-end (NeuRO) training loops for any :class:`tbro.SupervisedDomain`.
+"""ETO and end-to-end (NeuRO) training loops.
+
+E2E and :func:`evaluate` need only a :class:`DecisionTask` — an object with ``decide`` and
+``task_loss`` (a :class:`tbro.RobustTask` is one) — not a domain.
 
 * ETO: fit the predictor on its prediction loss; calibrate on the calibration split; solve.
 * E2E: loss = w_pred · L_pred + w_task · L_task, where L_task is the realised cost of the robust
@@ -19,7 +22,7 @@ import time
 import warnings
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
 
 import torch
 from tqdm.auto import tqdm
@@ -31,7 +34,21 @@ from tbro.io import atomic_torch_save, load_checkpoint
 from tbro.predictors import SetPredictor
 
 if TYPE_CHECKING:
-    from tbro.domain import DataSplits, SupervisedDomain
+    from tbro.domain import DataSplits
+    from tbro.layers import LayerResult
+    from tbro.sets import UncertaintySet
+
+
+@runtime_checkable
+class DecisionTask(Protocol):
+    """What the E2E trainer and :func:`evaluate` need: robust decisions and their realised cost."""
+
+    def decide(self, uset: UncertaintySet, set_params: tuple[torch.Tensor, ...],
+               x: torch.Tensor) -> LayerResult:
+        """Robust decisions for a batch of sets of ``uset``'s family."""
+
+    def task_loss(self, y: torch.Tensor, result: LayerResult, x: torch.Tensor) -> torch.Tensor:
+        """Realised cost (B,) of the decisions in ``result`` under the true data ``y``."""
 
 
 @dataclass(frozen=True)
@@ -158,13 +175,15 @@ class ETOTrainer(_Trainer):
 
 
 class E2ETrainer(_Trainer):
-    """End-to-end (NeuRO) training through the domain's robust layer."""
+    """End-to-end (NeuRO) training through a task's robust layer."""
 
-    def __init__(self, domain: SupervisedDomain, set_kind: str, config: TrainConfig,
+    def __init__(self, task: DecisionTask, config: TrainConfig,
                  checkpoint: str | Path | None = None, progress: bool = True,
                  desc: str = "e2e") -> None:
         super().__init__(config, checkpoint, progress, desc)
-        self.domain, self.set_kind = domain, set_kind
+        if not isinstance(task, DecisionTask):
+            raise TypeError(f"task must have decide() and task_loss(), got {type(task).__name__}")
+        self.task = task
         self.aggregator = make_aggregator(config.aggregator, [config.w_pred, config.w_task])
 
     def _epoch(self, model, splits, epoch, opt):
@@ -172,6 +191,7 @@ class E2ETrainer(_Trainer):
         X, Y = splits.train
         g = torch.Generator().manual_seed(7_919 * cfg.seed + epoch)
         sums = {"loss": 0.0, "pred": 0.0, "task": 0.0, "failed": 0.0, "skipped": 0.0}
+        uset = model.make_set()
         nb = 0
         for idx in _batches(len(X), cfg.batch_size, cfg.seed, epoch):
             half = len(idx) // 2
@@ -183,8 +203,8 @@ class E2ETrainer(_Trainer):
             opt.zero_grad()
             q = conformal_quantile(model.score(X[cal], Y[cal]), cfg.alpha)
             params = model.set_params(X[tsk], q)
-            res = self.domain.decide(self.set_kind, params, X[tsk])
-            losses = self.domain.task_loss(Y[tsk], res, X[tsk])
+            res = self.task.decide(uset, params, X[tsk])
+            losses = self.task.task_loss(Y[tsk], res, X[tsk])
             ok = res.ok if res.ok.ndim else res.ok.unsqueeze(0)
             if not bool(ok.any()):
                 sums["failed"] += float(len(tsk))
@@ -205,14 +225,14 @@ class E2ETrainer(_Trainer):
 
     @torch.no_grad()
     def _val_metric(self, model, splits):
-        m = evaluate(model, self.domain, self.set_kind, splits, self.config.alpha, split="val",
+        m = evaluate(model, self.task, splits, self.config.alpha, split="val",
                      batch_size=max(self.config.batch_size, 128))
         return m["task_loss"] if math.isfinite(m["task_loss"]) else math.inf
 
 
 @torch.no_grad()
-def evaluate(model: SetPredictor, domain: SupervisedDomain, set_kind: str, splits: DataSplits,
-             alpha: float, split: str = "test", batch_size: int = 256) -> dict[str, float]:
+def evaluate(model: SetPredictor, task: DecisionTask, splits: DataSplits, alpha: float,
+             split: str = "test", batch_size: int = 256) -> dict[str, float]:
     """Calibrate on ``splits.cal`` and report MSE, task loss and coverage on ``split``.
 
     Task loss is averaged over members whose robust problem solved; ``failed`` counts the rest.
@@ -227,11 +247,12 @@ def evaluate(model: SetPredictor, domain: SupervisedDomain, set_kind: str, split
     cover = cal.coverage(model.score(X, Y))
     mse = float(((model.point(X) - Y) ** 2).mean())
     losses, failed = [], 0
+    uset = model.make_set()
     if math.isfinite(q):
         for i in range(0, len(X), batch_size):
             xb, yb = X[i: i + batch_size], Y[i: i + batch_size]
-            res = domain.decide(set_kind, model.set_params(xb, q), xb)
-            tl = domain.task_loss(yb, res, xb)
+            res = task.decide(uset, model.set_params(xb, q), xb)
+            tl = task.task_loss(yb, res, xb)
             ok = res.ok if res.ok.ndim else res.ok.unsqueeze(0)
             losses.append(tl[ok])
             failed += int((~ok).sum())

@@ -30,6 +30,7 @@ def test_newsvendor_layer_gradients_equal_finite_differences():
     torch.manual_seed(0)
     x = torch.randn(4, 5, dtype=torch.float64)
     y = 3.0 + torch.rand(4, 3, dtype=torch.float64)
+    task = dom.task(dom.data(0))
     for kind in ("box", "picnn"):
         pred = dom.make_predictor(kind)
         for p in pred.parameters():
@@ -37,11 +38,13 @@ def test_newsvendor_layer_gradients_equal_finite_differences():
         e0 = torch.zeros((), dtype=torch.float64)
         dx = torch.randn(4, 5, dtype=torch.float64, generator=torch.Generator().manual_seed(1))
 
-        def loss(e, pred=pred, kind=kind, dx=dx):
+        uset = pred.make_set()
+
+        def loss(e, pred=pred, uset=uset, dx=dx):
             params = pred.set_params(x + e * dx, 2.0)
-            res = dom.decide(kind, params, x)
+            res = task.decide(uset, params, x)
             assert bool(res.ok.all())
-            return dom.task_loss(y, res, x).sum() + res.value.sum()
+            return task.task_loss(y, res, x).sum() + res.value.sum()
 
         e = e0.clone().requires_grad_(True)
         (g,) = torch.autograd.grad(loss(e), [e])

@@ -1,7 +1,7 @@
 """PPO + GRU baseline agents for MultiON: NoMap, OracleMap, OracleEgoMap, OracleEgoMap+aux."""
 
-from domains.navigation.agents.policy import AGENTS, NavPolicy, PolicyConfig, agent_spec
-from domains.navigation.agents.ppo import (
+from tbro_domains.navigation.agents.policy import AGENTS, NavPolicy, PolicyConfig, agent_spec
+from tbro_domains.navigation.agents.ppo import (
     PolicyActor,
     PPOConfig,
     PPOTrainer,
@@ -10,7 +10,7 @@ from domains.navigation.agents.ppo import (
     rollout_frames,
     summarize,
 )
-from domains.navigation.agents.storage import RolloutStorage, compute_gae
+from tbro_domains.navigation.agents.storage import RolloutStorage, compute_gae
 
 __all__ = [
     "AGENTS",

@@ -22,8 +22,8 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
-from domains.navigation.agents.policy import NavPolicy, obs_to_tensors
-from domains.navigation.agents.storage import RolloutStorage
+from tbro_domains.navigation.agents.policy import NavPolicy, obs_to_tensors
+from tbro_domains.navigation.agents.storage import RolloutStorage
 
 EnvFactory = Callable[[], gym.Env]
 

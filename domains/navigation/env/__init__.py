@@ -1,7 +1,7 @@
 """MultiON grid environment (registered with gymnasium as ``tbro/MultiON-v0``)."""
 
-from domains.navigation.env.geometry import bfs_distance_field
-from domains.navigation.env.multion import (
+from tbro_domains.navigation.env.geometry import bfs_distance_field
+from tbro_domains.navigation.env.multion import (
     AGENTS,
     MAP_EXPLORED,
     MAP_FREE,
@@ -13,8 +13,8 @@ from domains.navigation.env.multion import (
     TASKS,
     MultiONEnv,
 )
-from domains.navigation.env.objects import CATEGORY_NAMES, CATEGORY_RGB
-from domains.navigation.env.visualize import save_episode_strip
+from tbro_domains.navigation.env.objects import CATEGORY_NAMES, CATEGORY_RGB
+from tbro_domains.navigation.env.visualize import save_episode_strip
 
 ENV_ID = "tbro/MultiON-v0"
 

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from domains.navigation.layouts import Layout
+from tbro_domains.navigation.layouts import Layout
 
 # Forward and right unit vectors (dx, dy) for each heading; right = forward rotated clockwise.
 FORWARD = np.array([(1, 0), (0, 1), (-1, 0), (0, -1)], dtype=np.int64)

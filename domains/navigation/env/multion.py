@@ -18,7 +18,7 @@ from minigrid.core.mission import MissionSpace
 from minigrid.core.world_object import Wall
 from minigrid.minigrid_env import MiniGridEnv
 
-from domains.navigation.env.geometry import (
+from tbro_domains.navigation.env.geometry import (
     FORWARD,
     RIGHT,
     LayoutGeometry,
@@ -26,10 +26,10 @@ from domains.navigation.env.geometry import (
     crop_offsets,
     layout_geometry,
 )
-from domains.navigation.env.objects import CATEGORY_RGB, MAX_CATEGORIES, CategoryObject
-from domains.navigation.env.raycast import Camera
-from domains.navigation.layouts import SPLITS, Layout, layout_split
-from domains.navigation.metrics import EpisodeRecord, episode_metrics, make_record
+from tbro_domains.navigation.env.objects import CATEGORY_RGB, MAX_CATEGORIES, CategoryObject
+from tbro_domains.navigation.env.raycast import Camera
+from tbro_domains.navigation.layouts import SPLITS, Layout, layout_split
+from tbro_domains.navigation.metrics import EpisodeRecord, episode_metrics, make_record
 
 TASKS: tuple[str, ...] = ("smon", "umon")
 AGENTS: tuple[str, ...] = ("nomap", "oraclemap", "oracleegomap")

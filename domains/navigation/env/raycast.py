@@ -14,7 +14,7 @@ import math
 
 import numpy as np
 
-from domains.navigation.env.geometry import FORWARD, RIGHT, LayoutGeometry
+from tbro_domains.navigation.env.geometry import FORWARD, RIGHT, LayoutGeometry
 
 WALL_RGB = np.array([[0.62, 0.60, 0.56], [0.47, 0.45, 0.42]], dtype=np.float32)  # by hit side
 FLOOR_RGB = np.array([0.30, 0.26, 0.22], dtype=np.float32)

@@ -8,7 +8,7 @@ from typing import Any
 
 import numpy as np
 
-from domains.navigation.env.multion import MultiONEnv
+from tbro_domains.navigation.env.multion import MultiONEnv
 
 
 def _upscale(img: np.ndarray, height: int) -> np.ndarray:

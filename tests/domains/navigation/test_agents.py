@@ -7,7 +7,7 @@ import pytest
 import torch
 from gymnasium import spaces
 
-from domains.navigation.agents import (
+from tbro_domains.navigation.agents import (
     AGENTS,
     NavPolicy,
     PolicyConfig,
@@ -15,7 +15,7 @@ from domains.navigation.agents import (
     evaluate_policy,
     rollout_frames,
 )
-from domains.navigation.agents.toy_env import ToyNavEnv
+from tbro_domains.navigation.agents.toy_env import ToyNavEnv
 
 torch.set_num_threads(1)
 

@@ -10,9 +10,9 @@ import pytest
 import torch
 
 import tbro
-from domains.navigation.agents import PPOTrainer
-from domains.navigation.domain import NavigationConfig, NavigationDomain
-from domains.navigation.evaluate import evaluate_run
+from tbro_domains.navigation.agents import PPOTrainer
+from tbro_domains.navigation.domain import NavigationConfig, NavigationDomain
+from tbro_domains.navigation.evaluate import evaluate_run
 
 torch.set_num_threads(1)
 

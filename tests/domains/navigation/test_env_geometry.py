@@ -6,9 +6,9 @@ import math
 import numpy as np
 import pytest
 
-from domains.navigation.env import MAP_EXPLORED, MAP_FREE, MAP_OBJECTS, MAP_WALL, MultiONEnv
-from domains.navigation.env.geometry import FORWARD, RIGHT, bfs_distance_field, bfs_distance_fields
-from domains.navigation.layouts import generate_layout, layout_from_strings
+from tbro_domains.navigation.env import MAP_EXPLORED, MAP_FREE, MAP_OBJECTS, MAP_WALL, MultiONEnv
+from tbro_domains.navigation.env.geometry import FORWARD, RIGHT, bfs_distance_field, bfs_distance_fields
+from tbro_domains.navigation.layouts import generate_layout, layout_from_strings
 
 OPEN = layout_from_strings(["#" * 11] + ["#" + "." * 9 + "#"] * 9 + ["#" * 11])
 
@@ -170,7 +170,7 @@ def test_raycast_depth_and_object_colour():
     top = rgbd[:, 0, w // 2]
     assert top[3] < 7.5 / 10  # the top row shows the ceiling, nearer than the wall
     # The blue object 2 cells ahead covers the centre column near the horizon at depth 2.
-    from domains.navigation.env import CATEGORY_RGB
+    from tbro_domains.navigation.env import CATEGORY_RGB
 
     centre = rgbd[:, h // 2, w // 2]
     assert centre[3] == pytest.approx(2 / 10)
@@ -187,7 +187,7 @@ def test_object_behind_a_wall_is_not_rendered():
     lay = layout_from_strings(["#########", "#...#...#", "#...#...#", "#...#...#", "#.......#",
                                "#########"])
     env = MultiONEnv(layouts=[lay], m=1, k=2, min_start_distance=0)
-    from domains.navigation.env import CATEGORY_RGB
+    from tbro_domains.navigation.env import CATEGORY_RGB
 
     for cell, visible in (((6, 2), False), ((3, 2), None)):
         obs, _ = env.reset(seed=0, options={"agent_pos": (1, 2), "agent_dir": 0,

@@ -4,9 +4,9 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
-import domains.navigation  # noqa: F401  (registers tbro/MultiON-v0)
-from domains.navigation.env import NO_ACTION, MultiONEnv, save_episode_strip
-from domains.navigation.layouts import layout_from_strings
+import tbro_domains.navigation  # noqa: F401  (registers tbro/MultiON-v0)
+from tbro_domains.navigation.env import NO_ACTION, MultiONEnv, save_episode_strip
+from tbro_domains.navigation.layouts import layout_from_strings
 
 CORRIDOR = layout_from_strings(["#########", "#.......#", "#########"])
 EAST, SOUTH, WEST, NORTH = 0, 1, 2, 3
@@ -282,7 +282,7 @@ def oracle_action(env, field):
 @pytest.mark.parametrize("split", ["train", "val", "test", "test_family"])
 @pytest.mark.parametrize("task", ["smon", "umon"])
 def test_oracle_policy_succeeds_and_metrics_are_consistent(split, task):
-    from domains.navigation.env import bfs_distance_field
+    from tbro_domains.navigation.env import bfs_distance_field
 
     env = MultiONEnv(task=task, m=3, split=split, n_layouts=5, max_steps=400)
     for seed in range(4):

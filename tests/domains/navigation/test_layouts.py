@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from domains.navigation.layouts import (
+from tbro_domains.navigation.layouts import (
     DEFAULT_SPLIT_SIZE,
     SPLITS,
     generate_layout,

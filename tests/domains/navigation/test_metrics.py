@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from domains.navigation.metrics import (
+from tbro_domains.navigation.metrics import (
     EpisodeRecord,
     average_metrics,
     episode_metrics,

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import torch
 
-from domains.navigation.agents import (
+from tbro_domains.navigation.agents import (
     NavPolicy,
     PolicyConfig,
     PPOConfig,
@@ -18,7 +18,7 @@ from domains.navigation.agents import (
     evaluate_policy,
     summarize,
 )
-from domains.navigation.agents.toy_env import ToyNavEnv
+from tbro_domains.navigation.agents.toy_env import ToyNavEnv
 
 torch.set_num_threads(1)
 

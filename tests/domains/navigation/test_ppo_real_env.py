@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 import torch
 
-from domains.navigation.agents import PolicyConfig, PPOConfig, PPOTrainer, evaluate_policy
-from domains.navigation.train import build_policy, make_env_factory
+from tbro_domains.navigation.agents import PolicyConfig, PPOConfig, PPOTrainer, evaluate_policy
+from tbro_domains.navigation.train import build_policy, make_env_factory
 
 torch.set_num_threads(1)
 

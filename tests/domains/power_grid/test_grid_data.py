@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from domains.power_grid.data import (
+from tbro_domains.power_grid.data import (
     FEATURES,
     Standardiser,
     chronological_split,

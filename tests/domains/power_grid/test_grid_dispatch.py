@@ -8,8 +8,8 @@ import pytest
 import torch
 
 import tbro
-from domains.power_grid.dispatch import DispatchModel
-from domains.power_grid.feeder import default_feeder
+from tbro_domains.power_grid.dispatch import DispatchModel
+from tbro_domains.power_grid.feeder import default_feeder
 
 torch.set_num_threads(1)
 MU, SIGMA = 50.0, 17.0

@@ -6,7 +6,7 @@ import pytest
 import torch
 
 import tbro
-from domains.power_grid.domain import PowerGridConfig, PowerGridDomain
+from tbro_domains.power_grid.domain import PowerGridConfig, PowerGridDomain
 
 torch.set_num_threads(1)
 
@@ -94,7 +94,7 @@ def test_picnn_robust_value_equals_inner_max(domain):
     [
         ((torch.zeros(1, 24), -torch.ones(1, 24)), "radius"),
         ((torch.full((1, 24), float("nan")), torch.ones(1, 24)), "center"),
-        ((torch.zeros(1, 12), torch.ones(1, 12)), "horizon"),
+        ((torch.zeros(1, 12), torch.ones(1, 12)), "shape"),
         ((torch.zeros(1, 24),), "set_params"),
     ],
 )
@@ -124,7 +124,7 @@ def test_predictors_are_tbro_set_predictors(domain):
 def test_feeder_json_replaces_the_default(tmp_path):
     import dataclasses
 
-    from domains.power_grid.feeder import default_feeder
+    from tbro_domains.power_grid.feeder import default_feeder
 
     f = default_feeder()
     bats = tuple(dataclasses.replace(b, p_max=0.05) for b in f.batteries[:2])

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from domains.power_grid.feeder import (
+from tbro_domains.power_grid.feeder import (
     GAMMA,
     Battery,
     Feeder,
@@ -13,7 +13,7 @@ from domains.power_grid.feeder import (
     m_p,
     m_q,
 )
-from domains.power_grid.powerflow import backward_forward_sweep
+from tbro_domains.power_grid.powerflow import backward_forward_sweep
 
 
 def _nominal_injections(feeder, hour):

@@ -3,8 +3,8 @@
 import pytest
 import torch
 
-from domains.power_grid.data import FEATURES
-from domains.power_grid.model import IrregularLSTM
+from tbro_domains.power_grid.data import FEATURES
+from tbro_domains.power_grid.model import IrregularLSTM
 
 torch.set_num_threads(1)
 

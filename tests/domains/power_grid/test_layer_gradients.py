@@ -15,7 +15,7 @@ and diffcp's dense adjoint agree with each other (−16.6706 vs −16.6706) whil
 import pytest
 import torch
 
-from domains.power_grid.layer_cases import CASES
+from tbro_domains.power_grid.layer_cases import CASES
 
 QP_CASES = ["storage_box", "storage_picnn", "grid_box", "grid_picnn"]
 

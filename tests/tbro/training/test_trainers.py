@@ -37,19 +37,20 @@ def test_e2e_resume_matches_uninterrupted_run(setup, tmp_path):
     dom, splits, eto = setup
     cfg = TrainConfig(epochs=3, lr=1e-3, alpha=0.2, seed=5, batch_size=64, patience=10)
     straight = copy.deepcopy(eto)
-    E2ETrainer(dom, "box", cfg, progress=False).fit(straight, splits)
+    E2ETrainer(dom.task(splits), cfg, progress=False).fit(straight, splits)
     resumed = copy.deepcopy(eto)
     ck = tmp_path / "e2e.ckpt"
-    E2ETrainer(dom, "box", cfg, checkpoint=ck, progress=False).fit(resumed, splits, stop_after=1)
+    E2ETrainer(dom.task(splits), cfg, checkpoint=ck, progress=False).fit(resumed, splits, stop_after=1)
     assert ck.exists()
     interrupted = _params(resumed)
     fresh = copy.deepcopy(eto)  # a new process: model re-created, state comes from the checkpoint
-    hist = E2ETrainer(dom, "box", cfg, checkpoint=ck, progress=False).fit(fresh, splits)
+    hist = E2ETrainer(dom.task(splits), cfg, checkpoint=ck, progress=False).fit(fresh, splits)
     assert [h["epoch"] for h in hist] == [0, 1, 2]
     assert torch.equal(_params(fresh), _params(straight))
     assert not torch.equal(interrupted, _params(straight))
-    m1 = evaluate(fresh, dom, "box", splits, 0.2)
-    m2 = evaluate(straight, dom, "box", splits, 0.2)
+    task = dom.task(splits)
+    m1 = evaluate(fresh, task, splits, 0.2)
+    m2 = evaluate(straight, task, splits, 0.2)
     assert m1 == m2
 
 
@@ -58,11 +59,17 @@ def test_e2e_task_gradient_reaches_the_predictor(setup):
     model = copy.deepcopy(eto)
     X, Y = splits.train
     q = tbro.conformal_quantile(model.score(X[:40], Y[:40]), 0.2)
-    res = dom.decide("box", model.set_params(X[40:60], q), X[40:60])
-    loss = dom.task_loss(Y[40:60], res, X[40:60]).mean()
+    task = dom.task(splits)
+    res = task.decide(model.make_set(), model.set_params(X[40:60], q), X[40:60])
+    loss = task.task_loss(Y[40:60], res, X[40:60]).mean()
     loss.backward()
     grads = [p.grad for p in model.radius.parameters()]
     assert all(g is not None for g in grads) and sum(float(g.abs().sum()) for g in grads) > 0
+
+
+def test_e2e_trainer_needs_a_decision_task():
+    with pytest.raises(TypeError, match="task"):
+        E2ETrainer(object(), TrainConfig())
 
 
 def test_bad_train_config():

@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 import torch
 
-from domains.power_grid.storage.data import load_storage_data
-from domains.power_grid.storage.problem import (
+from tbro_domains.storage.data import load_storage_data
+from tbro_domains.storage.problem import (
     BatteryParams,
     battery_problem,
     box_robust_problem,

@@ -1,5 +1,6 @@
-"""Robust storage layers: the robust value equals the worst case found by solving the inner max
-directly, for box, ellipsoid and PICNN sets, and the standardised-to-price map is exact."""
+"""The storage problem through the core's RobustTask: the robust value equals the worst case found
+by solving the inner max directly, for box, ellipsoid and PICNN sets (predicted in standardised
+units, mapped to $/MWh by the core), and the price-bound guard is detected."""
 
 from __future__ import annotations
 
@@ -9,8 +10,8 @@ import pytest
 import torch
 
 import tbro
-from domains.power_grid.storage.problem import box_robust_problem, realised_cost_np
-from domains.power_grid.storage.robust import StorageLayers, check_set_kind, to_price_units
+from tbro_domains.storage.problem import box_robust_problem, realised_cost_np
+from tbro_domains.storage.robust import battery_nominal, bound_hits
 
 T = 24
 H = np.arange(T)
@@ -40,6 +41,20 @@ def _inner_max(set_kind: str, d: np.ndarray, params: list[np.ndarray], lower: fl
     return float(prob.value)
 
 
+def _task(lower: float = 0.0, upper: float = 1000.0, mapped: bool = True) -> tbro.RobustTask:
+    return tbro.RobustTask(lambda: battery_nominal(None, lower, upper), lambda y, r, x: y,
+                           target_map=tbro.AffineMap(MU, SD) if mapped else None)
+
+
+def _uset(set_kind: str, params: tuple[torch.Tensor, ...]) -> tbro.UncertaintySet:
+    if set_kind == "box":
+        return tbro.BoxSet(T)
+    if set_kind == "ellipsoid":
+        return tbro.EllipsoidSet(T)
+    A = params[0]
+    return tbro.PICNNSet(T, A.shape[-2], A.shape[-1] - T, compact=True)
+
+
 def _std_params(set_kind: str, rng: np.random.Generator) -> tuple[torch.Tensor, ...]:
     """Batched (B=2) set parameters in standardised units."""
     if set_kind == "box":
@@ -60,9 +75,11 @@ def _std_params(set_kind: str, rng: np.random.Generator) -> tuple[torch.Tensor, 
 @pytest.mark.parametrize("set_kind", ["box", "ellipsoid", "picnn"])
 def test_robust_value_equals_direct_inner_max(set_kind: str) -> None:
     rng = np.random.default_rng(7)
-    layers = StorageLayers(price_lower=0.0, price_upper=300.0)
-    pp = to_price_units(set_kind, _std_params(set_kind, rng), MU, SD)
-    res = layers.solve(set_kind, pp)
+    task = _task(0.0, 300.0)
+    params = _std_params(set_kind, rng)
+    uset = _uset(set_kind, params)
+    res = task.decide(uset, params)
+    pp = task.problem_params(uset, params)
     assert bool(res.ok.all())
     zi, zo, zs = (t.detach().numpy() for t in res.solution)
     for i in range(2):
@@ -74,58 +91,44 @@ def test_robust_value_equals_direct_inner_max(set_kind: str) -> None:
 
 
 def test_tbro_box_counterpart_matches_hand_written() -> None:
-    layers = StorageLayers()
+    task = _task(mapped=False)
     c = torch.tensor(PRICE)
     r = torch.tensor(0.3 * PRICE)
-    res = layers.solve("box", (c, r))
+    res = task.decide(tbro.BoxSet(T), (c, r))
     hand = box_robust_problem()
     hand.parameters[0].value, hand.parameters[1].value = PRICE, 0.3 * PRICE
     hand.problem.solve(solver=cp.CLARABEL)
     assert float(res.value) == pytest.approx(hand.problem.value, rel=1e-5, abs=1e-5)
 
 
-def test_price_map_preserves_membership() -> None:
-    rng = np.random.default_rng(3)
-    mu, sd = MU.numpy(), SD.numpy()
-    # Box: ỹ on a corner maps to the corner of the mapped box.
-    c, r = _std_params("box", rng)
-    pc, pr = to_price_units("box", (c, r), MU, SD)
-    corner = (c + r)[0].numpy()
-    np.testing.assert_allclose(mu + sd * corner, (pc + pr)[0].numpy())
-    # Ellipsoid: ỹ = m̃ + L̃w maps to m + Lw with the same w.
-    m, L = _std_params("ellipsoid", rng)
-    pm, pL = to_price_units("ellipsoid", (m, L), MU, SD)
-    w = rng.normal(size=T)
-    np.testing.assert_allclose(mu + sd * (m[0].numpy() + L[0].numpy() @ w),
-                               pm[0].numpy() + pL[0].numpy() @ w, rtol=1e-12)
-    # PICNN: A[ỹ; σ] - b equals A'[μ + sỹ; σ] - b' for any (ỹ, σ).
-    A, b = _std_params("picnn", rng)
-    pA, pb = to_price_units("picnn", (A, b), MU, SD)
-    yt = rng.normal(size=T)
-    sig = rng.normal(size=A.shape[-1] - T)
-    lhs = A[0].numpy() @ np.r_[yt, sig] - b[0].numpy()
-    rhs = pA[0].numpy() @ np.r_[mu + sd * yt, sig] - pb[0].numpy()
-    np.testing.assert_allclose(lhs, rhs, atol=1e-9)
-
-
-def test_bound_hits_and_bad_kind() -> None:
-    with pytest.raises(ValueError, match="set_kind"):
-        check_set_kind("sphere")
+def test_picnn_sets_get_the_price_bounds_and_one_layer_per_structure() -> None:
+    rng = np.random.default_rng(7)
+    task = _task(45.0, 300.0)
+    params = _std_params("picnn", rng)
+    pset = task.problem_set(_uset("picnn", params))
+    assert np.allclose(pset.lower, 45.0) and np.allclose(pset.upper, 300.0)
+    assert task.layer(_uset("picnn", params)) is task.layer(_uset("picnn", params))
+    assert task.problem_set(tbro.BoxSet(T)).signature() == ("BoxSet", T)  # boxes stay unbounded
     with pytest.raises(ValueError, match="price_lower"):
-        StorageLayers(price_lower=5.0, price_upper=1.0)
+        battery_nominal(None, 5.0, 1.0)
+
+
+def test_bound_hits() -> None:
     rng = np.random.default_rng(7)
     A, b = _std_params("picnn", rng)
     # A huge q makes the sublevel set reach far below $45: with price_lower = 45 the worst case
     # of every discharge hour sits on the bound, the battery still sells, and the guard is hit.
     big = (A, b + 1e4 * (torch.arange(b.shape[-1]) == b.shape[-1] - 1))
-    guarded = StorageLayers(price_lower=45.0, price_upper=300.0)
-    pp = to_price_units("picnn", big, MU, SD)
-    res = guarded.solve("picnn", pp)
+    guarded = _task(45.0, 300.0)
+    uset = _uset("picnn", big)
+    res = guarded.decide(uset, big)
+    pp = guarded.problem_params(uset, big)
     assert float(res.solution[1].sum()) > 0.1
-    assert guarded.bound_hits("picnn", pp, res.solution[0], res.solution[1]).all()
+    assert bound_hits(guarded.problem_set(uset), pp, res.solution[0], res.solution[1]).all()
     # The moderate set of the other tests lies inside [0, 300]: no hit.
-    layers = StorageLayers(price_lower=0.0, price_upper=300.0)
-    pp = to_price_units("picnn", (A, b), MU, SD)
-    res = layers.solve("picnn", pp)
-    assert not layers.bound_hits("picnn", pp, res.solution[0], res.solution[1]).any()
-    assert not layers.bound_hits("box", pp, res.solution[0], res.solution[1]).any()
+    task = _task(0.0, 300.0)
+    res = task.decide(uset, (A, b))
+    pp = task.problem_params(uset, (A, b))
+    assert not bound_hits(task.problem_set(uset), pp, res.solution[0], res.solution[1]).any()
+    box = task.problem_set(tbro.BoxSet(T))
+    assert not bound_hits(box, pp, res.solution[0], res.solution[1]).any()

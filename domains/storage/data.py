@@ -42,7 +42,7 @@ T = 24
 N_FEATURES = 4 * T + 5
 COLUMNS = ("datetime", "da_price", "load_forecast", "temp_dca")
 ENV_VAR = "TBRO_PJM_DATA"
-REPO_ROOT = Path(__file__).resolve().parents[3]
+REPO_ROOT = Path(__file__).resolve().parents[2]
 DEFAULT_RELATIVE = Path("..") / "shared" / "data" / "pjm" / "storage_data.csv"
 
 

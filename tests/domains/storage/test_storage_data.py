@@ -8,7 +8,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from domains.power_grid.storage.data import (
+from tbro_domains.storage.data import (
     N_FEATURES,
     Standardizer,
     build_features,

@@ -11,7 +11,7 @@ import pytest
 import torch
 
 import tbro
-from domains.power_grid.storage.domain import StorageConfig, StorageDomain
+from tbro_domains.storage.domain import StorageConfig, StorageDomain
 
 REPO = Path(__file__).resolve().parents[3]
 DATA = REPO / ".." / "shared" / "data" / "pjm" / "storage_data.csv"
@@ -46,8 +46,6 @@ def test_missing_data_is_a_clear_error(tmp_path: Path) -> None:
     dom = StorageDomain(StorageConfig(data_path=str(tmp_path / "absent.csv")))
     with pytest.raises(FileNotFoundError, match="data_path"):
         dom.data(0)
-    with pytest.raises(RuntimeError, match="data"):
-        dom.to_prices(torch.zeros(1, 24, dtype=torch.float64))
 
 
 @needs_data
@@ -57,7 +55,8 @@ def test_domain_splits_and_price_round_trip() -> None:
     assert [len(s[0]) for s in (sp.train, sp.val, sp.cal, sp.test)] == [1190, 210, 351, 438]
     assert sp.train[0].shape[1] == 101 and sp.train[1].shape[1] == 24
     raw = dom.raw_data()
-    np.testing.assert_allclose(dom.to_prices(sp.test[1]).numpy(), raw.Y[-438:], rtol=1e-10)
+    np.testing.assert_allclose(sp.target_map(sp.test[1]).numpy(), raw.Y[-438:], rtol=1e-10)
+    assert list(sp.info["test_idx"]) == list(range(raw.n_days - 438, raw.n_days))
     # Standardised with training statistics: the training targets are centred, test ones not.
     assert float(sp.train[1].mean(0).abs().max()) < 1e-10
     assert float(sp.test[1].mean()) < -0.2  # the shift: test prices are lower
