@@ -153,7 +153,19 @@ class ProcessExecutor(Executor):
     def _spawn(self) -> _Worker:
         parent, child = self._ctx.Pipe(duplex=True)
         proc = self._ctx.Process(target=_worker_main, args=(child, list(sys.path)), daemon=True)
-        proc.start()
+        # jobs are module-level functions of installed packages: the worker need not (and must
+        # not, for a script without a __main__ guard) re-run the caller's __main__ module
+        main = sys.modules.get("__main__")
+        saved = {k: main.__dict__[k] for k in ("__file__", "__spec__") if main and k in main.__dict__}
+        try:
+            if main is not None:
+                main.__dict__.pop("__file__", None)
+                main.__dict__["__spec__"] = None
+            proc.start()
+        finally:
+            if main is not None:
+                main.__dict__.pop("__spec__", None)
+                main.__dict__.update(saved)
         child.close()
         w = _Worker(proc, parent)
         self._workers.append(w)

@@ -1,9 +1,11 @@
 """The example Domain runs end to end through the Python API, and a rerun resumes."""
 
 import math
+from pathlib import Path
 
 import pandas as pd
 from newsvendor import Newsvendor
+from reference_results import assert_matches_reference
 
 
 def test_newsvendor_runs_and_resumes(tmp_path):
@@ -53,3 +55,11 @@ def test_newsvendor_layer_gradients_equal_finite_differences():
             fd = (loss(e0 + h) - loss(e0 - h)) / (2 * h)
         assert abs(float(g)) > 1e-3
         assert float(g) == pytest.approx(float(fd), rel=1e-4), kind
+
+
+
+def test_newsvendor_lines_and_quick_preset_unchanged_by_the_refactor(tmp_path):
+    src = (Path(__file__).resolve().parents[2] / "examples" / "newsvendor.py").read_text()
+    assert len(src.splitlines()) < 60
+    Newsvendor.from_preset("quick").run(tmp_path, progress=False, threads=1)
+    assert_matches_reference(tmp_path / "results.csv", "newsvendor_quick_a024563.csv")

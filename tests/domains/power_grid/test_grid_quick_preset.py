@@ -32,3 +32,7 @@ def test_quick_preset_end_to_end(tmp_path):
     for name in ("table6.md", "table6.json", "summary.md", "results.csv", "price_band.png",
                  "dispatch.png"):
         assert (out / name).stat().st_size > 0, name
+    # the experiment-layer refactor left every number of the quick preset unchanged
+    from reference_results import assert_matches_reference
+
+    assert_matches_reference(out / "results.csv", "power_grid_quick_a024563.csv")

@@ -99,3 +99,13 @@ def test_same_seed_same_numbers(tmp_path: Path) -> None:
     for col in ("task_loss", "coverage", "mse", "q"):
         assert rows[0][col].iloc[0] == rows[1][col].iloc[0]
     assert math.isfinite(rows[0]["task_loss"].iloc[0])
+
+
+@needs_data
+@pytest.mark.slow
+def test_quick_preset_unchanged_by_the_refactor(tmp_path: Path) -> None:
+    from reference_results import assert_matches_reference
+
+    torch.set_num_threads(1)
+    StorageDomain.from_preset("quick", {"data_path": str(DATA)}).run(tmp_path, progress=False)
+    assert_matches_reference(tmp_path / "results.csv", "storage_quick_a024563.csv")

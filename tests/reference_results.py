@@ -1,0 +1,19 @@
+"""Reference results of the quick presets at commit a024563 (before the experiment-layer
+refactor), and the check that a run reproduces them."""
+
+from pathlib import Path
+
+import pandas as pd
+
+REFERENCE = Path(__file__).resolve().parent / "data" / "reference"
+METRICS = ["mse", "task_loss", "coverage", "q", "failed", "coverage_lo", "coverage_hi", "n"]
+
+
+def assert_matches_reference(results_csv: Path, name: str, rtol: float = 1e-7) -> None:
+    """Same cells, same numbers; ``rtol`` only absorbs floating-point noise of another CPU."""
+    ref = pd.read_csv(REFERENCE / name)
+    got = pd.read_csv(results_csv)
+    keys = ["seed", "set", "method", "alpha"]
+    assert got[keys].astype(str).values.tolist() == ref[keys].astype(str).values.tolist()
+    pd.testing.assert_frame_equal(got[METRICS], ref[METRICS], check_exact=False, rtol=rtol,
+                                  check_dtype=False)

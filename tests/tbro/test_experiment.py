@@ -1,0 +1,139 @@
+"""The experiment runner and its executors: the same rows whichever executor ran a cell, a
+killed worker loses only its cell, a rerun completes the grid with no cell missing or twice."""
+
+import importlib.util
+import math
+import operator
+import os
+from pathlib import Path
+
+import pandas as pd
+import pytest
+from newsvendor import Newsvendor
+
+import tbro
+from tbro.executors import InlineExecutor, ProcessExecutor, make_executor
+from tbro.experiment import Cell, grid
+
+HERE = Path(__file__).resolve().parent
+SMALL = {"n_samples": 300, "epochs": 3, "e2e_epochs": 1, "sets": ("box", "ellipsoid"),
+         "alphas": (0.1, 0.2)}
+needs_ray = pytest.mark.skipif(importlib.util.find_spec("ray") is None,
+                               reason="ray is not installed (pip install 'tbro[ray]')")
+
+
+def _run(tmp_path, name, executor, workers=1, domain=Newsvendor, **over):
+    out = tmp_path / name
+    domain.from_preset("quick", {**SMALL, **over}).run(out, progress=False, executor=executor,
+                                                       workers=workers, threads=1)
+    return out
+
+
+def test_grid_is_in_table_order():
+    cfg = Newsvendor.from_preset("quick", {**SMALL, "seeds": (3, 1)}).config
+    cells = grid(cfg)
+    assert len(cells) == 2 * 2 * 2 * 2 and len(set(cells)) == len(cells)
+    assert cells[0] == Cell(3, "box", "eto", 0.1) and cells[1] == Cell(3, "box", "e2e", 0.1)
+    assert cells[-1] == Cell(1, "ellipsoid", "e2e", 0.2)
+
+
+@pytest.mark.slow
+def test_inline_process_and_ray_give_identical_rows(tmp_path):
+    ref = (_run(tmp_path, "inline", "inline") / "results.csv").read_text()
+    assert len(pd.read_csv(tmp_path / "inline" / "results.csv")) == 8
+    proc = (_run(tmp_path, "process", "process", workers=2) / "results.csv").read_text()
+    assert proc == ref
+    t = pd.read_csv(tmp_path / "process" / "timings.csv")
+    assert set(t["executor"]) == {"process"} and t["pid"].nunique() == 2  # both workers ran
+    if importlib.util.find_spec("ray") is not None:
+        ray_rows = (_run(tmp_path, "ray", "ray", workers=2) / "results.csv").read_text()
+        assert ray_rows == ref
+
+
+@pytest.mark.slow
+def test_killed_worker_loses_only_its_cell_and_a_rerun_completes(tmp_path):
+    cls = tbro.get_domain(f"{HERE / 'data' / 'killable_newsvendor.py'}:KillableNewsvendor")
+    marker = tmp_path / "kill-me"
+    marker.touch()
+    over = {"kill_marker": str(marker), "kill_set": "box", "kill_alpha": 0.2}
+    with pytest.raises(tbro.IncompleteGridError) as info:
+        _run(tmp_path, "run", "process", workers=2, domain=cls, **over)
+    # exactly the cells that ran in the killed worker are lost (the first box/0.2 cell to reach
+    # the hook); every other cell finished and was written
+    lost = set(info.value.failures)
+    assert len(lost) == 1 and "box" in next(iter(lost)) and "a0.2" in next(iter(lost))
+    assert "died" in next(iter(info.value.failures.values()))
+    rows = pd.read_csv(tmp_path / "run" / "results.csv")
+    assert len(rows) == 7
+    assert not marker.exists()
+    _run(tmp_path, "run", "process", workers=2, domain=cls, **over)  # the rerun completes it
+    rows = pd.read_csv(tmp_path / "run" / "results.csv")
+    keys = list(zip(rows["seed"], rows["set"], rows["method"], rows["alpha"], strict=True))
+    assert len(keys) == 8 and len(set(keys)) == 8
+    assert keys == [(c.seed, c.set, c.method, c.alpha) for c in grid(cls.from_preset(
+        "quick", {**SMALL, **over}).config)]
+    # and the rows are those of an uninterrupted in-process run
+    ref = pd.read_csv(_run(tmp_path, "ref", "inline", domain=cls, **over) / "results.csv")
+    metrics = ["mse", "task_loss", "coverage", "q"]
+    pd.testing.assert_frame_equal(rows[metrics], ref[metrics])
+
+
+def test_a_failing_job_is_reported_and_the_rest_is_written(tmp_path):
+    """A domain whose ETO job raises for one set kind: that kind's cells are failures (with the
+    traceback in failures.json), the other kind's rows are written."""
+    class Broken(Newsvendor):
+        def make_predictor(self, set_kind, splits=None):
+            if set_kind == "ellipsoid":
+                raise RuntimeError("no ellipsoids today")
+            return super().make_predictor(set_kind, splits)
+
+    with pytest.raises(tbro.IncompleteGridError, match="ellipsoid") as info:
+        _run(tmp_path, "run", "inline", domain=Broken)
+    assert "no ellipsoids today" in info.value.failures["eto seed0/ellipsoid"]
+    rows = pd.read_csv(tmp_path / "run" / "results.csv")
+    assert set(rows["set"]) == {"box"} and len(rows) == 4
+    assert (tmp_path / "run" / "failures.json").exists()
+
+
+def test_executors_report_results_errors_and_dead_workers():
+    ex = InlineExecutor()
+    ex.submit("a", operator.add, 1, 2)
+    ex.submit("b", math.sqrt, -1.0)
+    done = {d.key: d for d in ex.wait() + ex.wait()}
+    assert done["a"].result == 3 and done["a"].ok
+    assert not done["b"].ok and "math domain error" in done["b"].error
+    assert ex.wait() == [] and ex.pending == 0
+    with ProcessExecutor(2) as px:
+        px.submit("add", operator.add, 2, 3)
+        px.submit("die", os._exit, 3)  # the worker process exits mid-job
+        px.submit("after", operator.mul, 4, 5)
+        done = {}
+        while px.pending:
+            done.update({d.key: d for d in px.wait()})
+    assert done["add"].result == 5 and done["after"].result == 20
+    assert not done["die"].ok and "exit code 3" in done["die"].error
+
+
+def test_executor_arguments_are_checked():
+    with pytest.raises(ValueError, match="executor"):
+        make_executor("threads")
+    with pytest.raises(ValueError, match="workers"):
+        make_executor("process", workers=0)
+    with pytest.raises(ValueError, match="address"):
+        make_executor("process", workers=2, address="ray://x:10001")
+
+
+@needs_ray
+@pytest.mark.slow
+def test_ray_executor_reports_a_crashed_worker():
+    ex = make_executor("ray", workers=1)
+    try:
+        ex.submit("die", os._exit, 1)
+        ex.submit("add", operator.add, 1, 1)
+        done = {}
+        while ex.pending:
+            done.update({d.key: d for d in ex.wait()})
+    finally:
+        ex.close()
+    assert done["add"].result == 2
+    assert not done["die"].ok
