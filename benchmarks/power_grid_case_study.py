@@ -53,7 +53,7 @@ def layer_timing(name: str = "power_grid_layer_timing", repeats: int = 3) -> dic
     x, y = splits.test
     out: dict = {"rows": []}
     for kind in ("box", "picnn"):
-        layer, _ = domain.layer(kind)
+        layer = domain.layer(kind)
         prob = layer.problem
         torch.manual_seed(0)
         pred = domain.make_predictor(kind)

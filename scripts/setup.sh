@@ -8,4 +8,4 @@ fi
 .venv/bin/python -m pip install -q --upgrade pip
 # torch first, pinned: 2.13.0 is the CPU wheel available offline; a bare `torch` pulls CUDA builds
 .venv/bin/python -m pip install -q "torch==2.13.0"
-.venv/bin/python -m pip install -q -e ".[navigation,dev]"
+.venv/bin/python -m pip install -q -e ".[navigation,dev,ray]"

@@ -5,7 +5,7 @@ set a coverage guarantee, the decision solves a robust optimization problem over
 everything trains end to end through a differentiable optimization layer.
 """
 
-from tbro import io, provenance, report
+from tbro import errors, io, provenance, report
 from tbro.aggregators import GVM, Aggregator, WeightedSum, min_norm_weights
 from tbro.calibration import (
     ConformalCalibrator,
@@ -31,7 +31,7 @@ from tbro.training import DecisionTask, E2ETrainer, ETOTrainer, TrainConfig, eva
 __version__ = "0.1.0"
 
 __all__ = [
-    "AffineMap", "DecisionTask", "IncompleteGridError", "NominalProblem", "RobustTask", "report",
+    "errors", "AffineMap", "DecisionTask", "IncompleteGridError", "NominalProblem", "RobustTask", "report",
     "run_experiment", "GVM", "PICNN", "Aggregator", "BoxPredictor", "BoxSet", "ConformalCalibrator",
     "DataSplits",
     "Domain", "E2ETrainer", "ETOTrainer", "EllipsoidPredictor", "EllipsoidSet", "LayerBackend",

@@ -27,6 +27,7 @@ from tqdm.auto import tqdm
 
 from tbro.config import from_dict, to_dict
 from tbro.domain import DataSplits, SupervisedDomain
+from tbro.errors import TbroError
 from tbro.executors import Done, make_executor
 from tbro.io import atomic_torch_save, atomic_write_csv, atomic_write_json, load_checkpoint
 from tbro.predictors import SetPredictor
@@ -36,7 +37,7 @@ from tbro.task import RobustTask
 from tbro.training import E2ETrainer, ETOTrainer, evaluate
 
 
-class IncompleteGridError(RuntimeError):
+class IncompleteGridError(TbroError, RuntimeError):
     """Some cells failed; the others' results are written, a rerun retries only the failed ones."""
 
     def __init__(self, failures: dict[str, str], run_dir: Path) -> None:

@@ -24,11 +24,8 @@ from cvxpy.constraints.nonpos import Inequality, NonNeg, NonPos
 from cvxpy.expressions.expression import Expression
 from cvxpy.expressions.leaf import Leaf
 
+from tbro.errors import NonAffineUncertaintyError  # noqa: E402  (re-exported)
 from tbro.sets.base import UncertaintySet
-
-
-class NonAffineUncertaintyError(ValueError):
-    """The uncertain parameter occurs in a way the exact counterpart cannot handle."""
 
 
 def substitute(expr: Expression, mapping: dict[int, Expression]) -> Expression:

@@ -27,7 +27,7 @@ def battery_nominal(battery: BatteryParams | None = None, price_lower: float = 0
     ``[price_lower, price_upper]`` (intersected with PICNN sets, which need bounds to be compact)."""
     if not price_lower < price_upper:
         raise ValueError(
-            f"price_lower, price_upper: need lower < upper, got {price_lower}, {price_upper}"
+            f"price_lower must be below price_upper, got {price_lower} >= {price_upper}"
         )
     bp = battery_problem(battery or BatteryParams())
     return tbro.NominalProblem(bp.problem, uncertain=bp.parameters[0], variables=bp.variables,

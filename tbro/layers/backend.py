@@ -31,11 +31,8 @@ import diffcp
 import numpy as np
 import torch
 
+from tbro.errors import SolverFailure  # noqa: E402  (re-exported: tbro.layers.SolverFailure)
 from tbro.layers.residuals import DEFAULT_RESIDUAL_TOL
-
-
-class SolverFailure(RuntimeError):
-    """A backend cannot handle this problem (raised at construction, never for one member)."""
 
 
 @dataclass

@@ -23,6 +23,8 @@ import numpy as np
 import scipy.sparse as sp
 import torch
 
+from tbro.errors import DPPError, UnsupportedProblemError
+
 
 class _SparseMatmul(torch.autograd.Function):
     """``M @ X`` for a constant scipy matrix M and a torch matrix X (gradient Mᵀ G)."""
@@ -76,19 +78,24 @@ class CanonicalProblem:
         self.quad_obj = quad_obj
         solver = cp.CLARABEL if quad_obj else cp.SCS
         opts = None if quad_obj else {"use_quad_obj": False}
+        if not problem.is_dcp(dpp=True):
+            raise DPPError("problem must be DPP (problem.is_dcp(dpp=True) is False): each "
+                           "parameter may multiply a variable at most once and enter affinely")
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always")
             data, chain, _ = problem.get_problem_data(solver=solver, solver_opts=opts)
         if any("not DPP" in str(w.message) for w in caught):
-            raise ValueError("problem is not DPP under cvxpy's canonicalisation (e.g. a parameter "
+            raise DPPError("problem is not DPP under cvxpy's canonicalisation (e.g. a parameter "
                              "inside a quadratic form); rewrite it so parameters enter affinely")
         pp = data[cp.settings.PARAM_PROB]
         dims = data["dims"]
         if dims.exp or dims.psd or dims.p3d or getattr(dims, "pnd", None):
-            raise ValueError("only zero, non-negative and second-order cones are supported; the "
+            raise UnsupportedProblemError("only zero, non-negative and second-order cones are "
+                                          "supported; the "
                              f"problem has {dims}")
         if getattr(pp, "lb_tensor", None) is not None or getattr(pp, "ub_tensor", None) is not None:
-            raise ValueError("cvxpy extracted variable bounds from the constraints; the canonical "
+            raise UnsupportedProblemError("cvxpy extracted variable bounds from the constraints; "
+                                          "the canonical "
                              "form would drop them")
         self.dims = ConeDims(int(dims.zero), int(dims.nonneg), tuple(int(k) for k in dims.soc))
         self.sense = 1.0 if isinstance(problem.objective, cp.Minimize) else -1.0

@@ -10,6 +10,7 @@ import cvxpy as cp
 import torch
 from torch import nn
 
+from tbro.errors import DPPError, UnsupportedProblemError
 from tbro.layers.backend import BACKENDS, LayerBackend, SolverFailure, make_auto_backend
 from tbro.layers.residuals import DEFAULT_RESIDUAL_TOL
 
@@ -55,7 +56,7 @@ class RobustLayer(nn.Module):
         if not isinstance(problem, cp.Problem):
             raise TypeError(f"problem must be a cvxpy Problem, got {type(problem).__name__}")
         if not problem.is_dcp(dpp=True):
-            raise ValueError("problem must be DPP (problem.is_dcp(dpp=True) is False): each "
+            raise DPPError("problem must be DPP (problem.is_dcp(dpp=True) is False): each "
                              "parameter may multiply a variable at most once and enter affinely")
         params = list(parameters)
         pids = {p.id for p in problem.parameters()}
@@ -85,8 +86,8 @@ class RobustLayer(nn.Module):
                 backend_cls = BACKENDS[backend] if isinstance(backend, str) else backend
                 self.backend = backend_cls(problem, params, self.variables_, self.solver_args,
                                            residual_tol=residual_tol, smoothing=smoothing)
-        except SolverFailure as exc:
-            raise ValueError(str(exc)) from exc
+        except SolverFailure as exc:  # this backend cannot take this problem
+            raise UnsupportedProblemError(str(exc)) from exc
         self.last_failures: list[str] = []
 
     @classmethod

@@ -124,7 +124,7 @@ def test_bad_inputs_name_the_parameter():
         layer(c.expand(2, 4), r.expand(3, 4), a)
     x = cp.Variable(2)
     p = cp.Parameter(2)
-    with pytest.raises(ValueError, match="DPP"):
+    with pytest.raises(cp.error.DPPError, match="DPP"):  # cvxpy's own error type
         RobustLayer(cp.Problem(cp.Minimize(cp.multiply(p, p) @ x), [x >= 0, x <= 1]), [p], [x])
     with pytest.raises(ValueError, match="backend"):
         RobustLayer(cp.Problem(cp.Minimize(p @ x), [x >= 0, x <= 1]), [p], [x], backend="nope")
