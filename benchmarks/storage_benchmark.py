@@ -1,19 +1,19 @@
 """PJM storage benchmark: the full protocol of DESIGN 3, cell by cell, resumable.
 
-A cell is (method, set, alpha, seed). Cells run in the order seed -> alpha -> set -> method, so
-complete seeds (every set and method at one alpha) finish first; alphas run in the order given
-(default 0.1, 0.05, 0.2, 0.01). Each finished cell is appended at once to
-``benchmarks/results/storage_benchmark.csv`` (``..._shuffle.csv`` for the no-shift variant) and
-skipped when the script is rerun. After every cell the summary table
-(``storage_benchmark_summary.md`` / ``.csv``, mean ± std over seeds) and the plot of task loss
-against alpha (``storage_benchmark_task_loss_vs_alpha.png``) are rewritten.
-
-ETO models are trained once per (seed, set) and cached beside the CSV in ``<csv stem>_run/``
-(git-ignored); E2E fine-tunes a copy of that ETO model with calibration inside the loop.
+A cell is (method, set, alpha, seed). The whole grid runs through the core's experiment runner
+(``tbro.run_experiment``) in the run folder ``<csv stem>_run/`` (git-ignored): ETO models once per
+(seed, set), then the cells, each written to ``<csv stem>_run/results.csv`` as it finishes and
+skipped when the script is rerun, on the chosen executor (``--executor process --workers 2``:
+two cells at a time). The finished rows are then published to
+``benchmarks/results/storage_benchmark.csv`` (``..._shuffle.csv`` for the no-shift variant) with
+their wall time, and the summary table (``storage_benchmark_summary.md`` / ``.csv``, mean ± std
+over seeds) and the plot of task loss against alpha (``storage_benchmark_task_loss_vs_alpha.png``)
+are rewritten. E2E fine-tunes a copy of the cell's ETO model with calibration inside the loop.
 
     python benchmarks/storage_benchmark.py                    # full protocol, shifted test split
     python benchmarks/storage_benchmark.py --shuffle          # random test split (no shift)
     python benchmarks/storage_benchmark.py --seeds 0 --alphas 0.1 --sets box   # a subset
+    python benchmarks/storage_benchmark.py --executor process --workers 2      # 2 cells at a time
     python benchmarks/storage_benchmark.py --plan             # list the cells and which are done
 """
 
@@ -23,7 +23,6 @@ import argparse
 import datetime as dt
 import json
 import sys
-import time
 from pathlib import Path
 
 import pandas as pd
@@ -71,6 +70,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                    help="override a StorageConfig key of the 'full' preset (repeatable)")
     p.add_argument("--out", default="", help="results CSV (default benchmarks/results/"
                    "storage_benchmark[_shuffle].csv)")
+    p.add_argument("--executor", default="inline", choices=["inline", "process", "ray"])
+    p.add_argument("--workers", type=int, default=1, help="parallel cells (process / ray)")
     p.add_argument("--plan", action="store_true", help="print the cells and exit")
     p.add_argument("--report-only", action="store_true",
                    help="rewrite the summary table and plot from the CSV and exit")
@@ -89,6 +90,34 @@ def _done(csv_path: Path) -> set[tuple[str, str, float, int]]:
         return set()
     df = pd.read_csv(csv_path)
     return {(r.method, r.set, float(r.alpha), int(r.seed)) for r in df.itertuples()}
+
+
+def publish(run_dir: Path, csv_path: Path, cells: list[tuple[str, str, float, int]],
+            shuffle: bool) -> None:
+    """Append the run folder's rows of ``cells`` that the benchmark CSV lacks (with their wall
+    time from ``timings.csv``), then rewrite the summary table and the plot."""
+    res_path = run_dir / "results.csv"
+    if res_path.exists():
+        res = pd.read_csv(res_path)
+        timings = (pd.read_csv(run_dir / "timings.csv") if (run_dir / "timings.csv").exists()
+                   else pd.DataFrame(columns=["job", "seconds"]))
+        seconds = dict(zip(timings["job"], timings["seconds"], strict=True))
+        done = _done(csv_path)
+        wanted = set(cells)
+        for r in res.to_dict("records"):
+            key = (r["method"], r["set"], float(r["alpha"]), int(r["seed"]))
+            if key not in wanted or key in done:
+                continue
+            name = f"seed{key[3]}/{key[1]}/{key[0]}/a{key[2]:g}"
+            r.update({"split": "shuffle" if shuffle else "shift",
+                      "cell_seconds": seconds.get(name, float("nan")),
+                      "finished_utc": dt.datetime.now(dt.UTC).strftime("%Y-%m-%dT%H:%M:%SZ")})
+            tbro.io.append_csv_row(csv_path, r)
+            done.add(key)
+    if csv_path.exists():
+        write_storage_report(pd.read_csv(csv_path),
+                             csv_path.with_name(csv_path.stem + "_summary.md"),
+                             csv_path.with_name(csv_path.stem + "_task_loss_vs_alpha.png"))
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -132,32 +161,21 @@ def main(argv: list[str] | None = None) -> int:
         for c in cells:
             print(("done " if c in done else "pending ") + " ".join(map(str, c)))
         return 0
-    for method, kind, alpha, seed in pending:
-        cfg = {"seeds": [seed], "sets": [kind], "methods": [method], "alphas": [alpha],
-               "shuffle": args.shuffle, "data_path": args.data_path, **overrides}
-        domain = StorageDomain.from_preset("full", cfg)
-        t0 = time.perf_counter()
-        domain.run(run_dir, progress=False)
-        seconds = time.perf_counter() - t0
-        res = pd.read_csv(run_dir / "results.csv")
-        hit = res[(res.method == method) & (res.set == kind) & (res.seed == seed)
-                  & ((res.alpha - alpha).abs() < 1e-12)]
-        if hit.empty:
-            raise RuntimeError(f"cell {method} {kind} {alpha} {seed}: no row in results.csv")
-        row = hit.iloc[-1].to_dict()
-        row.update({"split": "shuffle" if args.shuffle else "shift", "cell_seconds": seconds,
-                    "finished_utc": dt.datetime.now(dt.UTC).strftime("%Y-%m-%dT%H:%M:%SZ")})
-        tbro.io.append_csv_row(csv_path, row)
-        print(f"[{row['finished_utc']}] {method:4s} {kind:9s} a={alpha:<5g} seed={seed} "
-              f"task={row['task_loss']:.3f} pf={row['extra_perfect_foresight']:.3f} "
-              f"cov={row['coverage']:.3f} ({seconds:.0f}s)", flush=True)
-        results = pd.read_csv(csv_path)
-        write_storage_report(results, csv_path.with_name(csv_path.stem + "_summary.md"),
-                             csv_path.with_name(csv_path.stem + "_task_loss_vs_alpha.png"))
-    if not pending and csv_path.exists():
-        results = pd.read_csv(csv_path)
-        write_storage_report(results, csv_path.with_name(csv_path.stem + "_summary.md"),
-                             csv_path.with_name(csv_path.stem + "_task_loss_vs_alpha.png"))
+    cfg = {"seeds": list(args.seeds), "sets": [k for k in args.sets.split(",") if k],
+           "methods": [m for m in args.methods.split(",") if m], "alphas": list(args.alphas),
+           "shuffle": args.shuffle, "data_path": args.data_path, **overrides}
+    domain = StorageDomain.from_preset("full", cfg)
+    failed: Exception | None = None
+    if pending:
+        try:
+            domain.run(run_dir, progress=True, executor=args.executor, workers=args.workers,
+                       threads=1)
+        except tbro.IncompleteGridError as exc:  # publish what finished, then report
+            failed = exc
+    publish(run_dir, csv_path, cells, args.shuffle)
+    if failed is not None:
+        print(f"error: {failed}", file=sys.stderr)
+        return 1
     return 0
 
 
