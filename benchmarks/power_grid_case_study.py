@@ -23,6 +23,7 @@ import torch
 
 from tbro.config import parse_value
 from tbro.io import atomic_write_csv, atomic_write_json, atomic_write_text
+from tbro.report import format_paired, paired_differences, write_table
 from tbro_domains.power_grid.domain import PowerGridDomain
 from tbro_domains.power_grid.report import table6
 
@@ -121,6 +122,13 @@ def main() -> None:
     domain = PowerGridDomain(base.config)
     domain.run(run_dir, progress=False)
     publish(domain, run_dir, args.name, time.perf_counter() - t0)
+    rows = pd.read_csv(run_dir / "results.csv")
+    for baseline in ("eto", "nominal"):
+        paired = paired_differences(run_dir, rows, baseline, scale=domain.config.task_scale)
+        write_table(RESULTS / f"{args.name}_paired_vs_{baseline}", paired,
+                    f"Paired per-day differences of realised cost against {baseline} "
+                    f"(test days x seeds; `python benchmarks/power_grid_case_study.py`)\n\n"
+                    + format_paired(paired, baseline, "$/day"))
     for plot in ("price_band.png", "dispatch.png"):
         if (run_dir / plot).exists():
             shutil.copyfile(run_dir / plot, RESULTS / f"{args.name}_{plot}")

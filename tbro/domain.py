@@ -106,7 +106,7 @@ class SupervisedConfig:
 
     seeds: tuple[int, ...] = (0,)
     sets: tuple[str, ...] = ("box",)
-    methods: tuple[str, ...] = ("eto", "e2e")
+    methods: tuple[str, ...] = ("eto", "nominal", "oracle", "e2e")
     alphas: tuple[float, ...] = (0.1,)
     epochs: int = 30
     e2e_epochs: int = 10
@@ -143,10 +143,15 @@ class SupervisedConfig:
             raise ValueError(f"lr and e2e_lr must be positive, got {self.lr}, {self.e2e_lr}")
 
 
-#: method name -> aggregator used by E2E (None: ETO); derived from the one aggregator registry:
-#: ``e2e`` is the weighted sum, ``e2e_NAME`` every other aggregator in :data:`tbro.aggregators.AGGREGATORS`
-METHODS: dict[str, str | None] = {"eto": None, "e2e": "weighted",
+#: method name -> aggregator used by E2E (None: no E2E training); derived from the one aggregator
+#: registry: ``e2e`` is the weighted sum, ``e2e_NAME`` every other aggregator in
+#: :data:`tbro.aggregators.AGGREGATORS`. The baselines: ``eto`` (robust over the ETO model's
+#: calibrated set), ``nominal`` (the ETO model's point forecast, no set, no robustness) and
+#: ``oracle`` (perfect foresight: the nominal problem at the true data).
+METHODS: dict[str, str | None] = {"eto": None, "nominal": None, "oracle": None, "e2e": "weighted",
                                   **{f"e2e_{a}": a for a in AGGREGATORS if a != "weighted"}}
+#: how each non-E2E method decides (E2E methods decide robustly)
+BASELINE_DECISIONS = {"eto": "robust", "nominal": "nominal", "oracle": "oracle"}
 
 
 class SupervisedDomain(Domain):

@@ -26,15 +26,22 @@ import torch
 from tqdm.auto import tqdm
 
 from tbro.config import from_dict, to_dict
-from tbro.domain import DataSplits, SupervisedDomain
+from tbro.domain import BASELINE_DECISIONS, DataSplits, SupervisedDomain
 from tbro.errors import TbroError
 from tbro.executors import Done, make_executor
 from tbro.io import atomic_torch_save, atomic_write_csv, atomic_write_json, load_checkpoint
 from tbro.predictors import SetPredictor
 from tbro.provenance import provenance
-from tbro.report import summarize, write_summary
+from tbro.report import (
+    format_paired,
+    paired_differences,
+    summarize,
+    write_summary,
+    write_table,
+)
 from tbro.task import RobustTask
-from tbro.training import E2ETrainer, ETOTrainer, evaluate
+from tbro.training import E2ETrainer, ETOTrainer
+from tbro.training.trainers import evaluate_with_losses
 
 
 class IncompleteGridError(TbroError, RuntimeError):
@@ -62,8 +69,13 @@ class Cell:
         return f"seed{self.seed}/{self.set}/{self.method}/a{self.alpha:g}"
 
     @property
+    def loss_stem(self) -> str:
+        """File stem of the cell's per-test-member losses (``losses/STEM.csv``)."""
+        return f"{self.method}_{self.set}_a{self.alpha}_seed{self.seed}"
+
+    @property
     def model_stem(self) -> str:
-        if self.method == "eto":
+        if self.method in BASELINE_DECISIONS:  # baselines use the ETO model as it is
             return f"eto_{self.set}_seed{self.seed}"
         return f"{self.method}_{self.set}_a{self.alpha}_seed{self.seed}"
 
@@ -180,7 +192,8 @@ def cell_job(spec: DomainSpec | None, domain: SupervisedDomain | None, cell: Cel
     splits, task = ctx.splits(cell.seed), ctx.task(cell.seed)
     eto = _load(dom.make_predictor(cell.set, splits), models / f"eto_{cell.set}_seed{cell.seed}.pt")
     model = eto
-    if cell.method != "eto":
+    decision = BASELINE_DECISIONS.get(cell.method, "robust")
+    if cell.method not in BASELINE_DECISIONS:
         model = copy.deepcopy(eto)
         path = models / f"{cell.model_stem}.pt"
         if path.exists():
@@ -194,8 +207,10 @@ def cell_job(spec: DomainSpec | None, domain: SupervisedDomain | None, cell: Cel
             atomic_torch_save(model.state_dict(), path)
             atomic_write_csv(models / f"{cell.model_stem}_history.csv", trainer.history)
             ck.unlink(missing_ok=True)
-    m = evaluate(model, task, splits, cell.alpha)
+    m, losses = evaluate_with_losses(model, task, splits, cell.alpha, decision=decision)
     m.update(dom.extra_metrics(cell.set, model, splits, cell.alpha, task))
+    atomic_write_csv(Path(run_dir) / "losses" / f"{cell.loss_stem}.csv",
+                     [{"index": i, "loss": float(v)} for i, v in enumerate(losses.tolist())])
     prov = provenance({"domain": dom.name, **to_dict(dom.config)})
     row = {"seed": cell.seed, "set": cell.set, "method": cell.method, "alpha": cell.alpha, **m,
            **prov}
@@ -219,6 +234,7 @@ def run_experiment(domain: SupervisedDomain, run_dir: str | Path, progress: bool
     """
     run_dir = Path(run_dir)
     (run_dir / "models").mkdir(parents=True, exist_ok=True)
+    (run_dir / "losses").mkdir(exist_ok=True)
     config = to_dict(domain.config)
     atomic_write_json(run_dir / "config.json", {"domain": domain.name, **config})
     csv_path = run_dir / "results.csv"
@@ -294,6 +310,10 @@ def run_experiment(domain: SupervisedDomain, run_dir: str | Path, progress: bool
     results = pd.DataFrame(_order(rows, cells))
     summary = summarize(results)
     write_summary(run_dir, summary)
+    for baseline in ("eto", "nominal"):
+        if baseline in set(results.get("method", [])) and results["method"].nunique() > 1:
+            table = paired_differences(run_dir, results, baseline)
+            write_table(run_dir / f"paired_vs_{baseline}", table, format_paired(table, baseline))
     if not failures and not results.empty:
         first = int(domain.config.seeds[0])
         splits = ctx.splits(first)

@@ -13,6 +13,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pandas as pd
 
 from tbro.io import atomic_write_csv, atomic_write_json, atomic_write_text
@@ -130,3 +131,81 @@ def plot_summary(summary: pd.DataFrame, path: Path) -> None:
         ax.set_ylabel("test task loss")
     fig.tight_layout()
     save_figure(fig, path)
+
+
+def _loss_file(run_dir: Path, method: str, kind: str, alpha: float, seed: int) -> Path:
+    return Path(run_dir) / "losses" / f"{method}_{kind}_a{alpha}_seed{seed}.csv"
+
+
+def block_bootstrap_ci(diffs: np.ndarray, block: int = 7, n_boot: int = 2000, level: float = 0.95,
+                       seed: int = 0) -> tuple[float, float]:
+    """CI of the mean of the column means of ``diffs`` (members x seeds) by a moving-block
+    bootstrap over members (rows), the same blocks for every seed; NaN entries are ignored."""
+    n = diffs.shape[0]
+    if n < 2:
+        return float("nan"), float("nan")
+    block = max(1, min(block, n))
+    rng = np.random.default_rng(seed)
+    starts = rng.integers(0, n - block + 1, size=(n_boot, -(-n // block)))
+    idx = (starts[:, :, None] + np.arange(block)).reshape(n_boot, -1)[:, :n]
+    stats = np.nanmean(np.nanmean(diffs[idx], axis=1), axis=1)
+    a = (1 - level) / 2
+    return float(np.quantile(stats, a)), float(np.quantile(stats, 1 - a))
+
+
+def paired_differences(run_dir: Path, results: pd.DataFrame, baseline: str = "eto",
+                       block: int = 7, scale: float = 1.0) -> pd.DataFrame:
+    """Per (set, α, method): the paired difference of realised loss against ``baseline`` on the
+    same test members (method − baseline; negative = the method is better).
+
+    Each cell's per-member losses are read from ``run_dir/losses``. ``mean_diff`` is the mean
+    over seeds of the per-seed mean difference; ``ci_lo``/``ci_hi``: 95 % moving-block bootstrap
+    over test members (blocks of ``block`` consecutive members — days — resampled jointly for
+    all seeds, which keeps the day-to-day dependence); ``t_lo``/``t_hi``: the normal-theory
+    interval treating members as independent, for reference; ``better``: share of (member, seed)
+    pairs where the method's loss is lower. Members are paired by position, so every seed must
+    have the same test members in the same order (true for chronological splits). Losses are
+    multiplied by ``scale`` (e.g. a domain's task-loss unit in dollars).
+    """
+    rows = []
+    if results.empty:
+        return pd.DataFrame()
+    for (kind, alpha), g in results.groupby(["set", "alpha"], sort=False):
+        seeds = sorted(int(s) for s in g.loc[g["method"] == baseline, "seed"])
+        for method in [m for m in dict.fromkeys(g["method"]) if m != baseline]:
+            cols = []
+            for seed in seeds:
+                fm = _loss_file(run_dir, method, kind, alpha, seed)
+                fb = _loss_file(run_dir, baseline, kind, alpha, seed)
+                if fm.exists() and fb.exists():
+                    lm = pd.read_csv(fm)["loss"].to_numpy()
+                    lb = pd.read_csv(fb)["loss"].to_numpy()
+                    if len(lm) == len(lb):
+                        cols.append(scale * (lm - lb))
+            if not cols or len({len(c) for c in cols}) != 1:
+                continue
+            d = np.stack(cols, axis=1)
+            valid = d[~np.isnan(d)]
+            lo, hi = block_bootstrap_ci(d, block=block)
+            mean = float(np.nanmean(np.nanmean(d, axis=0)))
+            se = float(np.nanstd(valid, ddof=1) / np.sqrt(len(valid))) if len(valid) > 1 else np.nan
+            rows.append({"set": kind, "alpha": alpha, "method": method, "baseline": baseline,
+                         "mean_diff": mean, "ci_lo": lo, "ci_hi": hi, "t_lo": mean - 1.96 * se,
+                         "t_hi": mean + 1.96 * se, "better": float(np.mean(valid < 0)),
+                         "members": d.shape[0], "seeds": d.shape[1]})
+    return pd.DataFrame(rows)
+
+
+def format_paired(table: pd.DataFrame, baseline: str, unit: str = "") -> str:
+    """Markdown table of :func:`paired_differences` (``unit`` labels the difference column)."""
+    if table.empty:
+        return "(no paired results)"
+    u = f" ({unit})" if unit else ""
+    head = ["set", "alpha", "method", f"mean diff vs {baseline}{u}", "95% block-bootstrap CI",
+            "better on", "members × seeds"]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for _, r in table.iterrows():
+        lines.append(f"| {r['set']} | {r['alpha']:g} | {r['method']} | {r['mean_diff']:.4g} | "
+                     f"[{r['ci_lo']:.4g}, {r['ci_hi']:.4g}] | {r['better']:.0%} | "
+                     f"{int(r['members'])} × {int(r['seeds'])} |")
+    return "\n".join(lines)

@@ -78,6 +78,7 @@ class RobustTask:
         self.target_map = target_map
         self.layer_options = layer_options
         self._cache: dict[tuple, _Entry] = {}
+        self._point: tuple[RobustLayer, NominalProblem] | None = None
 
     # ------------------------------------------------------------------ structure
     def _entry(self, uset: UncertaintySet) -> _Entry:
@@ -143,6 +144,29 @@ class RobustTask:
         """Robust decisions for a batch of sets of ``uset``'s family (params in predictor units)."""
         entry = self._entry(uset)
         return entry.layer(*self.problem_params(uset, set_params))
+
+    def point_layer(self) -> RobustLayer:
+        """The layer of the nominal problem itself: the uncertain data fixed to a point."""
+        if self._point is None:
+            nominal = self._nominal()
+            others = [p for p in nominal.problem.parameters() if p.id != nominal.uncertain.id]
+            if others:
+                raise ValueError(f"nominal: a point decision needs the uncertain parameter to be "
+                                 f"the problem's only parameter; it also has "
+                                 f"{[p.name() for p in others]}")
+            layer = RobustLayer(nominal.problem, [nominal.uncertain], nominal.variables,
+                                **self.layer_options)
+            self._point = (layer, nominal)
+        return self._point[0]
+
+    def decide_point(self, y: torch.Tensor, x: torch.Tensor | None = None) -> LayerResult:
+        """Decisions of the nominal problem at the data ``y`` (predictor units, mapped to the
+        problem's): at a point forecast this is the *nominal* decision (no robustness), at the
+        true data the *perfect-foresight* decision."""
+        y = torch.as_tensor(y)
+        if not bool(torch.isfinite(y).all()):
+            raise ValueError("y contains NaN or inf values")
+        return self.point_layer()(self.to_problem_units(y).to(torch.float64))
 
     def task_loss(self, y: torch.Tensor, result: LayerResult,
                   x: torch.Tensor | None = None) -> torch.Tensor:

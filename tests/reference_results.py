@@ -10,10 +10,15 @@ METRICS = ["mse", "task_loss", "coverage", "q", "failed", "coverage_lo", "covera
 
 
 def assert_matches_reference(results_csv: Path, name: str, rtol: float = 1e-7) -> None:
-    """Same cells, same numbers; ``rtol`` only absorbs floating-point noise of another CPU."""
+    """Every reference cell is in the run with the same numbers (runs may hold more cells, e.g.
+    the nominal and oracle baselines added later); ``rtol`` only absorbs floating-point noise of
+    another CPU."""
     ref = pd.read_csv(REFERENCE / name)
     got = pd.read_csv(results_csv)
     keys = ["seed", "set", "method", "alpha"]
-    assert got[keys].astype(str).values.tolist() == ref[keys].astype(str).values.tolist()
-    pd.testing.assert_frame_equal(got[METRICS], ref[METRICS], check_exact=False, rtol=rtol,
-                                  check_dtype=False)
+    got = got.set_index(keys)
+    ref = ref.set_index(keys)
+    missing = [k for k in ref.index if k not in got.index]
+    assert not missing, f"reference cells missing from the run: {missing}"
+    pd.testing.assert_frame_equal(got.loc[ref.index, METRICS], ref[METRICS], check_exact=False,
+                                  rtol=rtol, check_dtype=False)

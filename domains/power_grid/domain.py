@@ -81,11 +81,12 @@ class PowerGridDomain(tbro.SupervisedDomain):
     name: ClassVar[str] = "power_grid"
     Config: ClassVar[type] = PowerGridConfig
     presets: ClassVar[dict[str, dict[str, Any]]] = {
-        # < 5 min on 2 shared cores: one seed, both set families, all three methods, short training
+        # < 5 min on 2 shared cores: one seed, both set families, every method and baseline,
+        # short training
         "quick": {
             "seeds": (0,),
             "sets": ("box", "picnn"),
-            "methods": ("eto", "e2e", "e2e_gvm"),
+            "methods": ("eto", "nominal", "oracle", "e2e", "e2e_gvm"),
             "n_days": 365,
             "epochs": 25,
             "e2e_epochs": 2,
@@ -97,7 +98,7 @@ class PowerGridDomain(tbro.SupervisedDomain):
         "full": {
             "seeds": (0, 1, 2),
             "sets": ("box", "picnn"),
-            "methods": ("eto", "e2e", "e2e_gvm"),
+            "methods": ("eto", "nominal", "oracle", "e2e", "e2e_gvm"),
             "n_days": 1095,
             "epochs": 40,
             "e2e_epochs": 3,

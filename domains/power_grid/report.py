@@ -15,7 +15,8 @@ from tbro.report import Column, format_table, pyplot, save_figure, summarize
 if TYPE_CHECKING:
     from tbro_domains.power_grid.domain import PowerGridDomain
 
-METHOD_LABELS = {"eto": "ETO", "e2e": "NeuRO (0.8/0.2)", "e2e_gvm": "NeuRO-GVM"}
+METHOD_LABELS = {"eto": "ETO", "nominal": "nominal (point forecast)", "oracle": "perfect foresight",
+                 "e2e": "NeuRO (0.8/0.2)", "e2e_gvm": "NeuRO-GVM"}
 
 
 COLUMNS = (

@@ -230,6 +230,10 @@ class E2ETrainer(_Trainer):
         return m["task_loss"] if math.isfinite(m["task_loss"]) else math.inf
 
 
+#: how a cell decides: over the calibrated set, at the point forecast (no set), or at the truth
+DECISIONS = ("robust", "nominal", "oracle")
+
+
 @torch.no_grad()
 def evaluate(model: SetPredictor, task: DecisionTask, splits: DataSplits, alpha: float,
              split: str = "test", batch_size: int = 256) -> dict[str, float]:
@@ -237,26 +241,55 @@ def evaluate(model: SetPredictor, task: DecisionTask, splits: DataSplits, alpha:
 
     Task loss is averaged over members whose robust problem solved; ``failed`` counts the rest.
     """
-    model.eval()
-    Xc, Yc = splits.cal
-    cal = ConformalCalibrator(alpha)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)
-        q = cal.calibrate(model.score(Xc, Yc))
+    return evaluate_with_losses(model, task, splits, alpha, split, batch_size)[0]
+
+
+@torch.no_grad()
+def evaluate_with_losses(model: SetPredictor | None, task: Any, splits: DataSplits, alpha: float,
+                         split: str = "test", batch_size: int = 256,
+                         decision: str = "robust") -> tuple[dict[str, float], torch.Tensor]:
+    """:func:`evaluate` plus the realised loss of every member of ``split`` (NaN where unsolved).
+
+    ``decision``: ``"robust"`` — over the calibrated set (needs ``task.decide``); ``"nominal"`` —
+    the nominal problem at the model's point forecast, no set (``task.decide_point``); ``"oracle"``
+    — the nominal problem at the true data: perfect foresight, the lower bound of every method
+    (``model`` unused; MSE 0). Coverage and q are NaN where there is no set.
+    """
+    if decision not in DECISIONS:
+        raise ValueError(f"decision must be one of {DECISIONS}, got {decision!r}")
     X, Y = getattr(splits, split)
-    cover = cal.coverage(model.score(X, Y))
-    mse = float(((model.point(X) - Y) ** 2).mean())
-    losses, failed = [], 0
-    uset = model.make_set()
-    if math.isfinite(q):
+    out = {"mse": 0.0, "task_loss": math.nan, "coverage": math.nan, "q": math.nan, "failed": 0,
+           "coverage_lo": math.nan, "coverage_hi": math.nan, "n": len(X)}
+    q = math.nan
+    if decision != "oracle":
+        if model is None:
+            raise ValueError(f"model is required for decision={decision!r}")
+        model.eval()
+        out["mse"] = float(((model.point(X) - Y) ** 2).mean())
+    if decision == "robust":
+        Xc, Yc = splits.cal
+        cal = ConformalCalibrator(alpha)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            q = cal.calibrate(model.score(Xc, Yc))
+        out["coverage"] = cal.coverage(model.score(X, Y))
+        out["q"] = q
+        out["coverage_lo"], out["coverage_hi"] = cal.bounds
+        uset = model.make_set()
+    losses = torch.full((len(X),), math.nan, dtype=torch.float64)
+    if decision != "robust" or math.isfinite(q):
         for i in range(0, len(X), batch_size):
             xb, yb = X[i: i + batch_size], Y[i: i + batch_size]
-            res = task.decide(uset, model.set_params(xb, q), xb)
+            if decision == "robust":
+                res = task.decide(uset, model.set_params(xb, q), xb)
+            else:
+                res = task.decide_point(model.point(xb) if decision == "nominal" else yb, xb)
             tl = task.task_loss(yb, res, xb)
             ok = res.ok if res.ok.ndim else res.ok.unsqueeze(0)
-            losses.append(tl[ok])
-            failed += int((~ok).sum())
-    task = float(torch.cat(losses).mean()) if losses and sum(len(t) for t in losses) else math.nan
-    lo, hi = cal.bounds
-    return {"mse": mse, "task_loss": task, "coverage": cover, "q": q, "failed": failed,
-            "coverage_lo": lo, "coverage_hi": hi, "n": len(X)}
+            losses[i: i + len(xb)] = torch.where(ok, tl.detach().to(torch.float64),
+                                                 torch.tensor(math.nan, dtype=torch.float64))
+            out["failed"] += int((~ok).sum())
+    solved = losses[~torch.isnan(losses)]
+    if len(solved):
+        out["task_loss"] = float(solved.mean())
+    return out, losses

@@ -13,11 +13,16 @@ def test_newsvendor_runs_and_resumes(tmp_path):
                                            "sets": ("box", "ellipsoid", "picnn"), "alphas": (0.2,)})
     out = dom.run(tmp_path)
     res = pd.read_csv(tmp_path / "results.csv")
-    assert len(res) == 6 and set(res["method"]) == {"eto", "e2e"}
+    assert len(res) == 12 and set(res["method"]) == {"eto", "nominal", "oracle", "e2e"}
+    robust = res[res["method"].isin(["eto", "e2e"])]
     for col in ("mse", "task_loss", "coverage", "q"):
-        assert res[col].map(math.isfinite).all(), col
-    assert ((res["coverage"] >= 0) & (res["coverage"] <= 1)).all()
-    assert len(out["summary"]) == 6
+        assert robust[col].map(math.isfinite).all(), col
+    assert ((robust["coverage"] >= 0) & (robust["coverage"] <= 1)).all()
+    assert res.loc[~res.index.isin(robust.index), "coverage"].isna().all()  # no set, no coverage
+    assert (res.loc[res["method"] == "oracle", "mse"] == 0).all()
+    assert len(out["summary"]) == 12
+    paired = pd.read_csv(tmp_path / "paired_vs_eto.csv")
+    assert set(paired["method"]) == {"nominal", "oracle", "e2e"} and (paired["members"] == 60).all()
     mtime = (tmp_path / "results.csv").stat().st_mtime_ns
     dom.run(tmp_path)  # every cell is done: nothing is retrained or rewritten
     assert (tmp_path / "results.csv").stat().st_mtime_ns == mtime

@@ -17,7 +17,7 @@ from tbro.experiment import Cell, grid
 
 HERE = Path(__file__).resolve().parent
 SMALL = {"n_samples": 300, "epochs": 3, "e2e_epochs": 1, "sets": ("box", "ellipsoid"),
-         "alphas": (0.1, 0.2)}
+         "alphas": (0.1, 0.2), "methods": ("eto", "e2e")}
 needs_ray = pytest.mark.skipif(importlib.util.find_spec("ray") is None,
                                reason="ray is not installed (pip install 'tbro[ray]')")
 

@@ -23,14 +23,17 @@ def test_quick_preset_end_to_end(tmp_path):
     assert "prediction MSE" in proc.stdout  # the Table 6 markdown is printed
     table = pd.read_csv(out / "table6.csv")
     assert EXPECTED <= set(table.columns)
-    assert set(table["method"]) == {"eto", "e2e", "e2e_gvm"}
+    assert set(table["method"]) == {"eto", "nominal", "oracle", "e2e", "e2e_gvm"}
     assert set(table["set"]) == {"box", "picnn"}
-    for col in ("mse_usd2_mean", "task_loss_usd_mean", "coverage_mean", "regret_usd_mean"):
+    for col in ("mse_usd2_mean", "task_loss_usd_mean", "regret_usd_mean"):
         assert table[col].map(math.isfinite).all(), col
-    assert (table["coverage_mean"].between(0, 1)).all()
+    robust = table["method"].isin(["eto", "e2e", "e2e_gvm"])
+    assert (table.loc[robust, "coverage_mean"].between(0, 1)).all()
+    oracle = table[table["method"] == "oracle"]
+    assert (oracle["regret_usd_mean"].abs() < 1e-6).all()  # the generic oracle = the domain's
     assert (table["regret_usd_mean"] >= -1e-6).all()  # nothing beats perfect foresight
     for name in ("table6.md", "table6.json", "summary.md", "results.csv", "price_band.png",
-                 "dispatch.png"):
+                 "dispatch.png", "paired_vs_eto.md", "paired_vs_nominal.md"):
         assert (out / name).stat().st_size > 0, name
     # the experiment-layer refactor left every number of the quick preset unchanged
     from reference_results import assert_matches_reference
