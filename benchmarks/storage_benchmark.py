@@ -33,6 +33,7 @@ if str(REPO) not in sys.path:
     sys.path.insert(0, str(REPO))
 
 import tbro  # noqa: E402
+from tbro.report import format_paired, paired_differences, write_table  # noqa: E402
 from tbro_domains.storage.domain import (  # noqa: E402
     StorageDomain,
     write_storage_report,
@@ -118,6 +119,15 @@ def publish(run_dir: Path, csv_path: Path, cells: list[tuple[str, str, float, in
         write_storage_report(pd.read_csv(csv_path),
                              csv_path.with_name(csv_path.stem + "_summary.md"),
                              csv_path.with_name(csv_path.stem + "_task_loss_vs_alpha.png"))
+    if res_path.exists():
+        rows = pd.read_csv(res_path)
+        for baseline in ("eto", "nominal"):
+            if baseline in set(rows["method"]):
+                paired = paired_differences(run_dir, rows, baseline)
+                write_table(csv_path.with_name(f"{csv_path.stem}_paired_vs_{baseline}"), paired,
+                            f"Paired per-day differences of realised cost against {baseline} "
+                            "(test days x seeds, chronological test days shared by all seeds)"
+                            "\n\n" + format_paired(paired, baseline, "$/day"))
 
 
 def main(argv: list[str] | None = None) -> int:

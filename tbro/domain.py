@@ -190,7 +190,14 @@ class SupervisedDomain(Domain):
         """The robust decision task for ``splits``: what trainers and :func:`tbro.evaluate` use."""
         return RobustTask(lambda: self.nominal(splits),
                           lambda y, res, x: self.task_loss(y, res, x, splits),
-                          target_map=splits.target_map, **self.layer_options)
+                          target_map=splits.target_map,
+                          objective=lambda res: self.objective_value(res, splits),
+                          **self.layer_options)
+
+    def objective_value(self, result: LayerResult, splits: DataSplits) -> torch.Tensor:
+        """The decision problem's optimal value in the task loss's units (override where the
+        problem is scaled differently; default ``result.value``)."""
+        return result.value
 
     def train_config(self, method: str, seed: int, alpha: float) -> TrainConfig:
         """Trainer settings of a cell (ETO: ``epochs``/``lr``; E2E: ``e2e_*`` and the weights)."""

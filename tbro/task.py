@@ -66,15 +66,21 @@ class RobustTask:
     ``nominal``: a callable returning a *fresh* :class:`NominalProblem` (called once per set
     structure, so each layer owns its problem). ``loss(y, result, x)``: realised cost (B,) of a
     decision under the true data ``y`` in the predictor's units. ``target_map``: predictor units ->
-    problem units (``None``: the same units). ``layer_options``: passed to :class:`RobustLayer`.
+    problem units (``None``: the same units). ``objective(result)``: the optimal value of the
+    decision problem in the task loss's units (default ``result.value``) — for a robust decision
+    the worst case over the set, the NeuRO paper's reported metric. ``layer_options``: passed to
+    :class:`RobustLayer`.
     """
 
     def __init__(self, nominal: Callable[[], NominalProblem],
                  loss: Callable[[torch.Tensor, LayerResult, torch.Tensor], torch.Tensor],
-                 target_map: AffineMap | None = None, **layer_options: Any) -> None:
+                 target_map: AffineMap | None = None,
+                 objective: Callable[[LayerResult], torch.Tensor] | None = None,
+                 **layer_options: Any) -> None:
         if not callable(nominal) or not callable(loss):
             raise TypeError("nominal and loss must be callables")
         self._nominal, self._loss = nominal, loss
+        self._objective = objective
         self.target_map = target_map
         self.layer_options = layer_options
         self._cache: dict[tuple, _Entry] = {}
@@ -172,6 +178,10 @@ class RobustTask:
                   x: torch.Tensor | None = None) -> torch.Tensor:
         """Realised cost (B,) of ``result``'s decisions under the true data ``y`` (predictor units)."""
         return self._loss(y, result, x)
+
+    def objective_value(self, result: LayerResult) -> torch.Tensor:
+        """The decision problem's optimal value (B,) in the task loss's units."""
+        return result.value if self._objective is None else self._objective(result)
 
     def to_problem_units(self, y: torch.Tensor) -> torch.Tensor:
         """True data in the problem's units (identity without a ``target_map``)."""

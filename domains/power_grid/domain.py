@@ -215,6 +215,11 @@ class PowerGridDomain(tbro.SupervisedDomain):
         ``config.task_scale`` dollars (energy cost + the dispatch regulariser), shape (B,)."""
         return self.realised_cost_usd(y, result, splits) / self.config.task_scale
 
+    def objective_value(self, result: tbro.LayerResult,
+                        splits: tbro.DataSplits | None = None) -> torch.Tensor:
+        """The dispatch problem's value (robust: worst case over the set) in task-loss units."""
+        return result.value * self.dispatch_model(splits).obj_scale / self.config.task_scale
+
     def realised_cost_usd(self, y: torch.Tensor, result: tbro.LayerResult,
                           splits: tbro.DataSplits | None = None) -> torch.Tensor:
         """Realised cost in $ of ``result``'s dispatch under the true standardised prices ``y``."""

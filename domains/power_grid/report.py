@@ -22,6 +22,7 @@ METHOD_LABELS = {"eto": "ETO", "nominal": "nominal (point forecast)", "oracle": 
 COLUMNS = (
     Column("mse_usd2", "prediction MSE ($/MWh)^2", ".1f"),
     Column("task_loss_usd", "task loss ($/day)", ".1f"),
+    Column("objective_usd", "robust objective ($/day, paper's metric)", ".1f"),
     Column("savings_usd", "savings vs idle ($/day)", ".1f"),
     Column("regret_usd", "regret vs oracle ($/day)", ".1f"),
     Column("coverage", "coverage", ".3f"),
@@ -35,6 +36,8 @@ def table6(results: pd.DataFrame, price_scale: float, task_scale: float) -> tupl
     r = results.copy()
     r["mse_usd2"] = r["mse"] * price_scale**2
     r["task_loss_usd"] = r["task_loss"] * task_scale
+    if "objective" in r:
+        r["objective_usd"] = r["objective"] * task_scale
     if "extra_idle_cost_usd" in r:
         r["savings_usd"] = r["extra_idle_cost_usd"] - r["task_loss_usd"]
     if "extra_oracle_cost_usd" in r:

@@ -253,13 +253,17 @@ def evaluate_with_losses(model: SetPredictor | None, task: Any, splits: DataSpli
     ``decision``: ``"robust"`` — over the calibrated set (needs ``task.decide``); ``"nominal"`` —
     the nominal problem at the model's point forecast, no set (``task.decide_point``); ``"oracle"``
     — the nominal problem at the true data: perfect foresight, the lower bound of every method
-    (``model`` unused; MSE 0). Coverage and q are NaN where there is no set.
+    (``model`` unused; MSE 0). Coverage and q are NaN where there is no set. ``objective``: the
+    mean optimal value of the solved problems (``task.objective_value`` if the task has it, else
+    ``result.value``) — for robust decisions the worst case over the set, the paper's metric.
     """
     if decision not in DECISIONS:
         raise ValueError(f"decision must be one of {DECISIONS}, got {decision!r}")
     X, Y = getattr(splits, split)
     out = {"mse": 0.0, "task_loss": math.nan, "coverage": math.nan, "q": math.nan, "failed": 0,
-           "coverage_lo": math.nan, "coverage_hi": math.nan, "n": len(X)}
+           "coverage_lo": math.nan, "coverage_hi": math.nan, "n": len(X), "objective": math.nan}
+    objective = getattr(task, "objective_value", lambda r: r.value)
+    values: list[torch.Tensor] = []
     q = math.nan
     if decision != "oracle":
         if model is None:
@@ -289,7 +293,9 @@ def evaluate_with_losses(model: SetPredictor | None, task: Any, splits: DataSpli
             losses[i: i + len(xb)] = torch.where(ok, tl.detach().to(torch.float64),
                                                  torch.tensor(math.nan, dtype=torch.float64))
             out["failed"] += int((~ok).sum())
+            values.append(torch.atleast_1d(objective(res)).detach().to(torch.float64)[ok])
     solved = losses[~torch.isnan(losses)]
     if len(solved):
         out["task_loss"] = float(solved.mean())
+        out["objective"] = float(torch.cat(values).mean())
     return out, losses
