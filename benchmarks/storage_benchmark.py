@@ -66,7 +66,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--seeds", type=_ints, default=list(range(10)), help="e.g. 0-9 or 0,3")
     p.add_argument("--alphas", type=_floats, default=[0.1, 0.05, 0.2, 0.01])
     p.add_argument("--sets", default="box,ellipsoid,picnn")
-    p.add_argument("--methods", default="eto,nominal,oracle,e2e")
+    p.add_argument("--methods", default="eto,eto_online,nominal,oracle,e2e")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                    help="override a StorageConfig key of the 'full' preset (repeatable)")
     p.add_argument("--out", default="", help="results CSV (default benchmarks/results/"

@@ -21,6 +21,7 @@ from tbro.domain import DataSplits, Domain, SupervisedConfig, SupervisedDomain
 from tbro.experiment import IncompleteGridError, run_experiment  # noqa: E402  (needs the above)
 from tbro.layers import LayerBackend, LayerResult, RobustLayer
 from tbro.nn import PICNN, PolyhedralLift
+from tbro.online_calibration import OnlineConformal
 from tbro.predictors import BoxPredictor, EllipsoidPredictor, PICNNPredictor, SetPredictor
 from tbro.registry import available_domains, get_domain, register_domain
 from tbro.robust import NonAffineUncertaintyError, RobustProblem, robust_counterpart
@@ -31,7 +32,8 @@ from tbro.training import DecisionTask, E2ETrainer, ETOTrainer, TrainConfig, eva
 __version__ = "0.1.0"
 
 __all__ = [
-    "errors", "AffineMap", "DecisionTask", "IncompleteGridError", "NominalProblem", "RobustTask", "report",
+    "errors", "AffineMap", "OnlineConformal", "DecisionTask", "IncompleteGridError",
+    "NominalProblem", "RobustTask", "report",
     "run_experiment", "GVM", "PICNN", "Aggregator", "BoxPredictor", "BoxSet", "ConformalCalibrator",
     "DataSplits",
     "Domain", "E2ETrainer", "ETOTrainer", "EllipsoidPredictor", "EllipsoidSet", "LayerBackend",

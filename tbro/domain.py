@@ -100,6 +100,8 @@ class SupervisedConfig:
 
     ``e2e_batch_size`` / ``e2e_patience``: E2E batch size (each batch is split in halves, one for
     the conformal threshold, one for the task loss) and early-stopping patience; 0 = as ETO.
+    ``online_gamma`` / ``online_window``: the ``eto_online`` method's ACI step size and rolling
+    window of labelled scores (0: all of them), see :class:`tbro.OnlineConformal`.
     """
 
     set_kinds: ClassVar[tuple[str, ...]] = ("box", "ellipsoid", "picnn")
@@ -119,6 +121,8 @@ class SupervisedConfig:
     patience: int = 5
     e2e_batch_size: int = 0
     e2e_patience: int = 0
+    online_gamma: float = 0.005
+    online_window: int = 0
 
     def __post_init__(self) -> None:
         bad = [m for m in self.methods if m not in METHODS]
@@ -139,6 +143,9 @@ class SupervisedConfig:
         for name in ("e2e_batch_size", "e2e_patience"):
             if getattr(self, name) < 0:
                 raise ValueError(f"{name} must be >= 0 (0: as ETO), got {getattr(self, name)}")
+        if not (self.online_gamma >= 0 and self.online_window >= 0):
+            raise ValueError("online_gamma and online_window must be >= 0, got "
+                             f"{self.online_gamma}, {self.online_window}")
         if not (self.lr > 0 and self.e2e_lr > 0):
             raise ValueError(f"lr and e2e_lr must be positive, got {self.lr}, {self.e2e_lr}")
 
@@ -148,10 +155,14 @@ class SupervisedConfig:
 #: :data:`tbro.aggregators.AGGREGATORS`. The baselines: ``eto`` (robust over the ETO model's
 #: calibrated set), ``nominal`` (the ETO model's point forecast, no set, no robustness) and
 #: ``oracle`` (perfect foresight: the nominal problem at the true data).
-METHODS: dict[str, str | None] = {"eto": None, "nominal": None, "oracle": None, "e2e": "weighted",
+#: ``eto_online`` is ``eto`` with the threshold recalibrated online as test days arrive
+#: (:class:`tbro.OnlineConformal`, settings ``online_gamma`` / ``online_window``).
+METHODS: dict[str, str | None] = {"eto": None, "eto_online": None, "nominal": None, "oracle": None,
+                                  "e2e": "weighted",
                                   **{f"e2e_{a}": a for a in AGGREGATORS if a != "weighted"}}
 #: how each non-E2E method decides (E2E methods decide robustly)
-BASELINE_DECISIONS = {"eto": "robust", "nominal": "nominal", "oracle": "oracle"}
+BASELINE_DECISIONS = {"eto": "robust", "eto_online": "online", "nominal": "nominal",
+                      "oracle": "oracle"}
 
 
 class SupervisedDomain(Domain):

@@ -207,7 +207,9 @@ def cell_job(spec: DomainSpec | None, domain: SupervisedDomain | None, cell: Cel
             atomic_torch_save(model.state_dict(), path)
             atomic_write_csv(models / f"{cell.model_stem}_history.csv", trainer.history)
             ck.unlink(missing_ok=True)
-    m, losses = evaluate_with_losses(model, task, splits, cell.alpha, decision=decision)
+    m, losses = evaluate_with_losses(
+        model, task, splits, cell.alpha, decision=decision,
+        online={"gamma": dom.config.online_gamma, "window": dom.config.online_window})
     m.update(dom.extra_metrics(cell.set, model, splits, cell.alpha, task))
     atomic_write_csv(Path(run_dir) / "losses" / f"{cell.loss_stem}.csv",
                      [{"index": i, "loss": float(v)} for i, v in enumerate(losses.tolist())])

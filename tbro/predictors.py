@@ -54,7 +54,8 @@ class SetPredictor(nn.Module, abc.ABC):
 
     @abc.abstractmethod
     def set_params(self, x: torch.Tensor, q: torch.Tensor | float) -> tuple[torch.Tensor, ...]:
-        """Tensors for ``make_set().parameters`` describing ``{y : score(x, y) ≤ q}``."""
+        """Tensors for ``make_set().parameters`` describing ``{y : score(x, y) ≤ q}``; ``q`` is
+        one threshold or one per member (shape (B,))."""
 
     @abc.abstractmethod
     def make_set(self) -> UncertaintySet:
@@ -89,6 +90,8 @@ class BoxPredictor(SetPredictor):
 
     def set_params(self, x, q):
         c, r = self.heads(x)
+        if isinstance(q, torch.Tensor) and q.ndim == 1:  # one threshold per member
+            q = q.to(r.dtype).unsqueeze(-1)
         return c, r * q
 
     def make_set(self) -> BoxSet:

@@ -60,6 +60,8 @@ class StorageConfig(tbro.SupervisedConfig):
     set_kinds: ClassVar[tuple[str, ...]] = SET_KINDS
 
     sets: tuple[str, ...] = SET_KINDS
+    # the chronological test days are shifted: online recalibration is a baseline here
+    methods: tuple[str, ...] = ("eto", "eto_online", "nominal", "oracle", "e2e")
     epochs: int = 100
     e2e_epochs: int = 5
     e2e_lr: float = 1e-4

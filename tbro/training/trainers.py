@@ -231,7 +231,7 @@ class E2ETrainer(_Trainer):
 
 
 #: how a cell decides: over the calibrated set, at the point forecast (no set), or at the truth
-DECISIONS = ("robust", "nominal", "oracle")
+DECISIONS = ("robust", "online", "nominal", "oracle")
 
 
 @torch.no_grad()
@@ -246,11 +246,16 @@ def evaluate(model: SetPredictor, task: DecisionTask, splits: DataSplits, alpha:
 
 @torch.no_grad()
 def evaluate_with_losses(model: SetPredictor | None, task: Any, splits: DataSplits, alpha: float,
-                         split: str = "test", batch_size: int = 256,
-                         decision: str = "robust") -> tuple[dict[str, float], torch.Tensor]:
+                         split: str = "test", batch_size: int = 256, decision: str = "robust",
+                         online: dict[str, Any] | None = None
+                         ) -> tuple[dict[str, float], torch.Tensor]:
     """:func:`evaluate` plus the realised loss of every member of ``split`` (NaN where unsolved).
 
-    ``decision``: ``"robust"`` — over the calibrated set (needs ``task.decide``); ``"nominal"`` —
+    ``decision``: ``"robust"`` — over the calibrated set (needs ``task.decide``); ``"online"`` —
+    the same sets with member t's threshold from :class:`tbro.OnlineConformal` over the
+    calibration scores and the scores of members < t (``online``: its ``gamma`` / ``window``;
+    thresholds clipped to the range of the reference scores; ``q`` reports their mean);
+    ``"nominal"`` —
     the nominal problem at the model's point forecast, no set (``task.decide_point``); ``"oracle"``
     — the nominal problem at the true data: perfect foresight, the lower bound of every method
     (``model`` unused; MSE 0). Coverage and q are NaN where there is no set. ``objective``: the
@@ -280,12 +285,25 @@ def evaluate_with_losses(model: SetPredictor | None, task: Any, splits: DataSpli
         out["q"] = q
         out["coverage_lo"], out["coverage_hi"] = cal.bounds
         uset = model.make_set()
+    if decision == "online":
+        from tbro.online_calibration import OnlineConformal
+
+        opts = dict(online or {})
+        oc = OnlineConformal(model.score(*splits.cal), alpha, gamma=opts.get("gamma", 0.005),
+                             window=opts.get("window") or None)
+        qs, cov = oc.thresholds(model.score(X, Y), clip=True)
+        q_all = torch.tensor(qs, dtype=torch.float64)
+        q = float(q_all.mean())
+        out.update({"coverage": float(cov.mean()), "q": q})
+        uset = model.make_set()
     losses = torch.full((len(X),), math.nan, dtype=torch.float64)
-    if decision != "robust" or math.isfinite(q):
+    if decision not in ("robust", "online") or math.isfinite(q):
         for i in range(0, len(X), batch_size):
             xb, yb = X[i: i + batch_size], Y[i: i + batch_size]
             if decision == "robust":
                 res = task.decide(uset, model.set_params(xb, q), xb)
+            elif decision == "online":
+                res = task.decide(uset, model.set_params(xb, q_all[i: i + len(xb)]), xb)
             else:
                 res = task.decide_point(model.point(xb) if decision == "nominal" else yb, xb)
             tl = task.task_loss(yb, res, xb)

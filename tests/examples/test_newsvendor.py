@@ -20,6 +20,9 @@ def test_newsvendor_runs_and_resumes(tmp_path):
     assert ((robust["coverage"] >= 0) & (robust["coverage"] <= 1)).all()
     assert res.loc[~res.index.isin(robust.index), "coverage"].isna().all()  # no set, no coverage
     assert (res.loc[res["method"] == "oracle", "mse"] == 0).all()
+    # the box is centred on the point forecast, so its worst case is never below the nominal value
+    box = res[res["set"] == "box"].set_index("method")
+    assert box.loc["eto", "objective"] >= box.loc["nominal", "objective"] - 1e-6
     assert len(out["summary"]) == 12
     paired = pd.read_csv(tmp_path / "paired_vs_eto.csv")
     assert set(paired["method"]) == {"nominal", "oracle", "e2e"} and (paired["members"] == 60).all()

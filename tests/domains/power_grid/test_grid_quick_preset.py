@@ -5,6 +5,7 @@ import os
 import subprocess
 import sys
 
+import numpy as np
 import pandas as pd
 import pytest
 
@@ -31,6 +32,7 @@ def test_quick_preset_end_to_end(tmp_path):
     assert (table.loc[robust, "coverage_mean"].between(0, 1)).all()
     oracle = table[table["method"] == "oracle"]
     assert (oracle["regret_usd_mean"].abs() < 1e-6).all()  # the generic oracle = the domain's
+    assert np.allclose(oracle["objective_usd_mean"], oracle["task_loss_usd_mean"], rtol=1e-6)
     assert (table["regret_usd_mean"] >= -1e-6).all()  # nothing beats perfect foresight
     for name in ("table6.md", "table6.json", "summary.md", "results.csv", "price_band.png",
                  "dispatch.png", "paired_vs_eto.md", "paired_vs_nominal.md"):

@@ -68,18 +68,20 @@ def test_quick_preset_end_to_end(tmp_path: Path) -> None:
     dom = StorageDomain.from_preset("quick", {**SMALL, "sets": ["box", "picnn"]})
     out = dom.run(tmp_path, progress=False)
     res = pd.read_csv(tmp_path / "results.csv")
-    assert len(res) == 8 and set(res["method"]) == {"eto", "nominal", "oracle", "e2e"}
+    assert len(res) == 10
+    assert set(res["method"]) == {"eto", "eto_online", "nominal", "oracle", "e2e"}
     assert set(res["set"]) == {"box", "picnn"} and (res["alpha"] == 0.1).all()
     assert (res["failed"] == 0).all()
-    robust = res[res["method"].isin(["eto", "e2e"])]
+    robust = res[res["method"].isin(["eto", "eto_online", "e2e"])]
     assert robust["coverage"].between(0, 1).all() and np.isfinite(robust["q"]).all()
     # the core's generic oracle (nominal problem at the true prices) is the domain's own
     # perfect-foresight LP, and no decision beats it on any test day
     oracle = res[res["method"] == "oracle"]
     assert np.allclose(oracle["task_loss"], oracle["extra_perfect_foresight"], rtol=1e-7)
+    assert np.allclose(oracle["objective"], oracle["task_loss"], rtol=1e-6)  # PF value = its cost
     for kind in ("box", "picnn"):
         best = pd.read_csv(tmp_path / "losses" / f"oracle_{kind}_a0.1_seed0.csv")["loss"]
-        for method in ("eto", "nominal", "e2e"):
+        for method in ("eto", "eto_online", "nominal", "e2e"):
             other = pd.read_csv(tmp_path / "losses" / f"{method}_{kind}_a0.1_seed0.csv")["loss"]
             assert (best <= other + 1e-6).all(), (kind, method)
     # Perfect foresight is the per-day optimum: no dispatch can beat it on average.
@@ -91,7 +93,7 @@ def test_quick_preset_end_to_end(tmp_path: Path) -> None:
                  "task_loss_vs_alpha.png"):
         assert (tmp_path / name).stat().st_size > 0
     assert "picnn" in (tmp_path / "storage_summary.md").read_text()
-    assert len(out["summary"]) == 8
+    assert len(out["summary"]) == 10
     # A rerun finds every cell done and changes nothing.
     dom.run(tmp_path, progress=False)
     again = pd.read_csv(tmp_path / "results.csv")

@@ -1,6 +1,7 @@
 """Trainers: E2E improves the task loss it optimises, and resume reproduces the same run."""
 
 import copy
+import math
 
 import pytest
 import torch
@@ -79,3 +80,26 @@ def test_bad_train_config():
         TrainConfig(aggregator="mean")
     with pytest.raises(ValueError, match="epochs"):
         TrainConfig(epochs=0)
+
+
+def test_baseline_decisions_and_online_calibration(setup):
+    from tbro.training.trainers import evaluate_with_losses
+
+    dom, splits, model = setup
+    task = dom.task(splits)
+    robust, l_rob = evaluate_with_losses(model, task, splits, 0.2)
+    assert robust == evaluate(model, task, splits, 0.2)
+    oracle, l_or = evaluate_with_losses(None, task, splits, 0.2, decision="oracle")
+    nominal, l_nom = evaluate_with_losses(model, task, splits, 0.2, decision="nominal")
+    assert oracle["mse"] == 0 and math.isnan(nominal["coverage"])
+    assert float(l_nom.mean()) == pytest.approx(nominal["task_loss"])
+    # per-member thresholds: equal thresholds give the scalar-q decisions exactly
+    X = splits.test[0][:5]
+    c1, r1 = model.set_params(X, 1.3)
+    c2, r2 = model.set_params(X, torch.full((5,), 1.3, dtype=torch.float64))
+    assert torch.equal(c1, c2) and torch.allclose(r1, r2)
+    online, l_on = evaluate_with_losses(model, task, splits, 0.2, decision="online",
+                                        online={"gamma": 0.01, "window": 0})
+    assert abs(online["coverage"] - 0.8) < 0.1 and torch.isfinite(l_on).all()
+    with pytest.raises(ValueError, match="decision"):
+        evaluate_with_losses(model, task, splits, 0.2, decision="magic")
