@@ -14,6 +14,8 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import json
+import math
 import shutil
 import time
 from pathlib import Path
@@ -22,6 +24,7 @@ import pandas as pd
 import torch
 
 from tbro.config import parse_value
+from tbro.experiment import grid
 from tbro.io import atomic_write_csv, atomic_write_json, atomic_write_text
 from tbro.report import format_paired, paired_differences, write_table
 from tbro_domains.power_grid.domain import PowerGridDomain
@@ -33,6 +36,10 @@ RESULTS = Path(__file__).resolve().parent / "results"
 def publish(domain: PowerGridDomain, run_dir: Path, name: str, elapsed: float) -> None:
     """Copy the per-cell rows and write the physical-units table beside them."""
     rows = pd.read_csv(run_dir / "results.csv")
+    order = {(c.seed, c.set, c.method, c.alpha): i for i, c in enumerate(grid(domain.config))}
+    rows = rows.iloc[sorted(range(len(rows)), key=lambda i: order.get(
+        (int(rows.seed[i]), rows.set[i], rows.method[i], float(rows.alpha[i])), len(order)))]
+    rows = rows.reset_index(drop=True)
     atomic_write_csv(RESULTS / f"{name}.csv", rows)
     table, md = table6(rows, domain.price_scale, domain.config.task_scale)
     atomic_write_json(
@@ -44,6 +51,17 @@ def publish(domain: PowerGridDomain, run_dir: Path, name: str, elapsed: float) -
               "Task loss: realised cost of the robust dispatch under the true prices ($/day). "
               "Prediction MSE: box midpoint (PICNN: mean head) vs truth.\n\n")
     atomic_write_text(RESULTS / f"{name}.md", header + md + "\n")
+
+
+def publish_paired(domain: PowerGridDomain, run_dir: Path, name: str) -> None:
+    """Paired per-day differences against ETO and against the nominal dispatch, in $/day."""
+    rows = pd.read_csv(RESULTS / f"{name}.csv")
+    for baseline in ("eto", "nominal"):
+        paired = paired_differences(run_dir, rows, baseline, scale=domain.config.task_scale)
+        write_table(RESULTS / f"{name}_paired_vs_{baseline}", paired,
+                    f"Paired per-day differences of realised cost against {baseline} "
+                    f"(test days x seeds; `python benchmarks/power_grid_case_study.py`)\n\n"
+                    + format_paired(paired, baseline, "$/day"))
 
 
 def layer_timing(name: str = "power_grid_layer_timing", repeats: int = 3) -> dict:
@@ -98,6 +116,8 @@ def main() -> None:
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
     ap.add_argument("--name", default="power_grid_case_study")
     ap.add_argument("--timing", action="store_true", help="only time the robust layers")
+    ap.add_argument("--report-only", action="store_true",
+                    help="republish the tables from the run folder without running anything")
     args = ap.parse_args()
     torch.set_num_threads(1)
     if args.timing:
@@ -111,6 +131,13 @@ def main() -> None:
     run_dir = RESULTS / f"{args.name}_run"
     RESULTS.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
+    if args.report_only:
+        prev = RESULTS / f"{args.name}.json"
+        elapsed = json.loads(prev.read_text())["elapsed_seconds"] if prev.exists() else math.nan
+        publish(base, run_dir, args.name, elapsed)
+        publish_paired(base, run_dir, args.name)
+        print((RESULTS / f"{args.name}.md").read_text())
+        return
     for seed in base.config.seeds:
         for kind in base.config.sets:
             cfg = dataclasses.replace(base.config, seeds=(seed,), sets=(kind,))
@@ -122,13 +149,7 @@ def main() -> None:
     domain = PowerGridDomain(base.config)
     domain.run(run_dir, progress=False)
     publish(domain, run_dir, args.name, time.perf_counter() - t0)
-    rows = pd.read_csv(run_dir / "results.csv")
-    for baseline in ("eto", "nominal"):
-        paired = paired_differences(run_dir, rows, baseline, scale=domain.config.task_scale)
-        write_table(RESULTS / f"{args.name}_paired_vs_{baseline}", paired,
-                    f"Paired per-day differences of realised cost against {baseline} "
-                    f"(test days x seeds; `python benchmarks/power_grid_case_study.py`)\n\n"
-                    + format_paired(paired, baseline, "$/day"))
+    publish_paired(domain, run_dir, args.name)
     for plot in ("price_band.png", "dispatch.png"):
         if (run_dir / plot).exists():
             shutil.copyfile(run_dir / plot, RESULTS / f"{args.name}_{plot}")

@@ -309,7 +309,14 @@ def run_experiment(domain: SupervisedDomain, run_dir: str | Path, progress: bool
                 bar.set_postfix(running=ex.running, failed=len(failures))
         bar.close()
     atomic_write_json(run_dir / "failures.json", failures)
-    results = pd.DataFrame(_order(rows, cells))
+    ordered = _order(rows, cells)
+    if rows and csv_path.exists():  # rows of earlier runs with other grids: put this grid first
+        on_disk = pd.read_csv(csv_path)
+        keys = [(int(r["seed"]), r["set"], r["method"], float(r["alpha"])) for r in ordered]
+        if keys != list(zip(on_disk["seed"].astype(int), on_disk["set"], on_disk["method"],
+                            on_disk["alpha"].astype(float), strict=True)):
+            atomic_write_csv(csv_path, ordered)
+    results = pd.DataFrame(ordered)
     summary = summarize(results)
     write_summary(run_dir, summary)
     for baseline in ("eto", "nominal"):
