@@ -53,7 +53,12 @@ class DecisionTask(Protocol):
 
 @dataclass(frozen=True)
 class TrainConfig:
-    """Hyper-parameters shared by both trainers (E2E uses ``w_pred``/``w_task``/``aggregator``)."""
+    """Hyper-parameters shared by both trainers (E2E uses ``w_pred``/``w_task``/``aggregator``).
+
+    ``keep_start``: the starting model is validated before the first epoch and is a candidate
+    for the best-on-validation model, so fine-tuning (E2E from ETO) never returns a model worse
+    on validation than the one it started from.
+    """
 
     epochs: int = 20
     batch_size: int = 64
@@ -66,6 +71,7 @@ class TrainConfig:
     patience: int = 5
     seed: int = 0
     grad_clip: float = 10.0
+    keep_start: bool = True
 
     def __post_init__(self) -> None:
         check_alpha(self.alpha)
@@ -106,7 +112,8 @@ class _Trainer(abc.ABC):
 
     def fit(self, model: SetPredictor, splits: DataSplits,
             stop_after: int | None = None) -> list[dict[str, Any]]:
-        """Train ``model`` in place (best validation state restored at the end)."""
+        """Train ``model`` in place; the best-on-validation state (the start included, see
+        ``keep_start``) is restored at the end, also when ``stop_after`` epochs end it early."""
         cfg = self.config
         torch.manual_seed(cfg.seed)
         opt = torch.optim.Adam(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
@@ -118,6 +125,13 @@ class _Trainer(abc.ABC):
             start, best, best_state, bad = ck["epoch"] + 1, ck["best"], ck["best_state"], ck["bad"]
             self.history = ck["history"]
             torch.set_rng_state(ck["rng"])
+        elif cfg.keep_start:
+            model.eval()
+            with torch.random.fork_rng():  # a stochastic validation loss must not shift training
+                val0 = self._val_metric(model, splits)
+            if math.isfinite(val0):
+                best = val0
+            self.history.append({"epoch": -1, "val": val0, "best_val": best, "seconds": 0.0})
         done = start >= cfg.epochs or bad >= cfg.patience
         bar = tqdm(range(start, cfg.epochs), desc=self.desc, disable=not self.progress or done,
                    leave=False)
@@ -146,7 +160,7 @@ class _Trainer(abc.ABC):
                                   self.checkpoint)
             ran += 1
             if stop_after is not None and ran >= stop_after:
-                return self.history
+                break
         model.load_state_dict(best_state)
         model.eval()
         return self.history

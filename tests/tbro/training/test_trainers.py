@@ -46,7 +46,7 @@ def test_e2e_resume_matches_uninterrupted_run(setup, tmp_path):
     interrupted = _params(resumed)
     fresh = copy.deepcopy(eto)  # a new process: model re-created, state comes from the checkpoint
     hist = E2ETrainer(dom.task(splits), cfg, checkpoint=ck, progress=False).fit(fresh, splits)
-    assert [h["epoch"] for h in hist] == [0, 1, 2]
+    assert [h["epoch"] for h in hist] == [-1, 0, 1, 2]  # -1: the starting model, validated
     assert torch.equal(_params(fresh), _params(straight))
     assert not torch.equal(interrupted, _params(straight))
     task = dom.task(splits)
@@ -103,3 +103,31 @@ def test_baseline_decisions_and_online_calibration(setup):
     assert abs(online["coverage"] - 0.8) < 0.1 and torch.isfinite(l_on).all()
     with pytest.raises(ValueError, match="decision"):
         evaluate_with_losses(model, task, splits, 0.2, decision="magic")
+
+
+def test_best_on_validation_includes_the_starting_model(setup):
+    """A fine-tune that only makes validation worse (a huge learning rate) returns its start."""
+    dom, splits, eto = setup
+    start = copy.deepcopy(eto)
+    cfg = TrainConfig(epochs=2, lr=5.0, alpha=0.2, seed=0, patience=5)
+    hist = E2ETrainer(dom.task(splits), cfg, progress=False).fit(start, splits)
+    assert hist[0]["epoch"] == -1
+    assert all(h["val"] > hist[0]["val"] for h in hist[1:])
+    assert torch.equal(_params(start), _params(eto))
+    # without keep_start the damaged model is returned
+    worse = copy.deepcopy(eto)
+    cfg2 = TrainConfig(epochs=2, lr=5.0, alpha=0.2, seed=0, patience=5, keep_start=False)
+    E2ETrainer(dom.task(splits), cfg2, progress=False).fit(worse, splits)
+    assert not torch.equal(_params(worse), _params(eto))
+
+
+def test_stop_after_restores_the_best_state(setup, tmp_path):
+    dom, splits, eto = setup
+    cfg = TrainConfig(epochs=4, lr=1e-3, alpha=0.2, seed=2, patience=10)
+    m = copy.deepcopy(eto)
+    hist = E2ETrainer(dom.task(splits), cfg, checkpoint=tmp_path / "c.ckpt",
+                      progress=False).fit(m, splits, stop_after=2)
+    best = min(hist, key=lambda h: h["val"])
+    task = dom.task(splits)
+    val = evaluate(m, task, splits, 0.2, split="val", batch_size=128)["task_loss"]
+    assert val == pytest.approx(best["val"], rel=1e-9)
