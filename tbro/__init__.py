@@ -22,7 +22,13 @@ from tbro.experiment import IncompleteGridError, run_experiment  # noqa: E402  (
 from tbro.layers import LayerBackend, LayerResult, RobustLayer
 from tbro.nn import PICNN, PolyhedralLift
 from tbro.online_calibration import OnlineConformal
-from tbro.predictors import BoxPredictor, EllipsoidPredictor, PICNNPredictor, SetPredictor
+from tbro.predictors import (
+    AdditiveBoxPredictor,
+    BoxPredictor,
+    EllipsoidPredictor,
+    PICNNPredictor,
+    SetPredictor,
+)
 from tbro.registry import available_domains, get_domain, register_domain
 from tbro.robust import NonAffineUncertaintyError, RobustProblem, robust_counterpart
 from tbro.sets import BoxSet, EllipsoidSet, PICNNSet, PolyhedralSet, UncertaintySet
@@ -32,7 +38,7 @@ from tbro.training import DecisionTask, E2ETrainer, ETOTrainer, TrainConfig, eva
 __version__ = "0.1.0"
 
 __all__ = [
-    "errors", "AffineMap", "OnlineConformal", "DecisionTask", "IncompleteGridError",
+    "errors", "AdditiveBoxPredictor", "AffineMap", "OnlineConformal", "DecisionTask", "IncompleteGridError",
     "NominalProblem", "RobustTask", "report",
     "run_experiment", "GVM", "PICNN", "Aggregator", "BoxPredictor", "BoxSet", "ConformalCalibrator",
     "DataSplits",

@@ -98,6 +98,29 @@ class BoxPredictor(SetPredictor):
         return BoxSet(self.n)
 
 
+class AdditiveBoxPredictor(BoxPredictor):
+    """Box with an *additive* conformal score ``max_t (|y_t − c_t| − r_t)``: set = (c, r + q).
+
+    The normalised score of :class:`BoxPredictor` multiplies the learned radius by q, so when the
+    radius shrinks faster than the residuals (a level shift: PJM prices fell, the radius halved,
+    the residuals fell a quarter) coverage collapses; the additive score moves every half-width by
+    the same q instead. A negative q shrinks the box; the half-width is clipped at 0 (a superset
+    of ``{y : score ≤ q}``, so coverage is kept). Same heads and training as the box predictor.
+    """
+
+    kind = "box_add"
+
+    def score(self, x, y):
+        c, r = self.heads(x)
+        return ((y - c).abs() - r).amax(-1)
+
+    def set_params(self, x, q):
+        c, r = self.heads(x)
+        if isinstance(q, torch.Tensor) and q.ndim == 1:  # one threshold per member
+            q = q.to(r.dtype).unsqueeze(-1)
+        return c, F.relu(r + q)
+
+
 class EllipsoidPredictor(SetPredictor):
     """Gaussian mean + Cholesky factor; score = Mahalanobis distance; set = {μ + qLw}."""
 
@@ -242,4 +265,5 @@ class PICNNPredictor(SetPredictor):
 
 
 PREDICTORS: dict[str, type[SetPredictor]] = {
-    "box": BoxPredictor, "ellipsoid": EllipsoidPredictor, "picnn": PICNNPredictor}
+    "box": BoxPredictor, "box_add": AdditiveBoxPredictor, "ellipsoid": EllipsoidPredictor,
+    "picnn": PICNNPredictor}

@@ -39,7 +39,7 @@ from tbro_domains.storage.data import (
     standardize_splits,
 )
 from tbro_domains.storage.problem import BatteryParams, perfect_foresight, realised_cost
-from tbro_domains.storage.robust import SET_KINDS, battery_nominal, bound_hits
+from tbro_domains.storage.robust import DEFAULT_SETS, SET_KINDS, battery_nominal, bound_hits
 
 
 @dataclass(frozen=True)
@@ -59,7 +59,7 @@ class StorageConfig(tbro.SupervisedConfig):
 
     set_kinds: ClassVar[tuple[str, ...]] = SET_KINDS
 
-    sets: tuple[str, ...] = SET_KINDS
+    sets: tuple[str, ...] = DEFAULT_SETS
     # the chronological test days are shifted: online recalibration is a baseline here
     methods: tuple[str, ...] = ("eto", "eto_online", "nominal", "oracle", "e2e")
     epochs: int = 100
@@ -150,6 +150,8 @@ class StorageDomain(tbro.SupervisedDomain):
                                  nn.Linear(c.hidden, c.hidden), nn.ReLU())
         if set_kind == "box":
             model = tbro.BoxPredictor(backbone, c.hidden, n)
+        elif set_kind == "box_add":
+            model = tbro.AdditiveBoxPredictor(backbone, c.hidden, n)
         elif set_kind == "ellipsoid":
             model = tbro.EllipsoidPredictor(backbone, c.hidden, n)
         elif set_kind == "picnn":

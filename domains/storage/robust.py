@@ -18,7 +18,9 @@ import torch
 import tbro
 from tbro_domains.storage.problem import BatteryParams, battery_problem
 
-SET_KINDS = ("box", "ellipsoid", "picnn")
+SET_KINDS = ("box", "box_add", "ellipsoid", "picnn")
+#: the protocol's sets (``box_add``, the additive-score box, is available as an extra)
+DEFAULT_SETS = ("box", "ellipsoid", "picnn")
 
 
 def battery_nominal(battery: BatteryParams | None = None, price_lower: float = 0.0,

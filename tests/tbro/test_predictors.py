@@ -5,14 +5,15 @@ import pytest
 import torch
 from torch import nn
 
-from tbro import BoxPredictor, EllipsoidPredictor, PICNNPredictor
+from tbro import AdditiveBoxPredictor, BoxPredictor, ConformalCalibrator, EllipsoidPredictor, PICNNPredictor
 
 
 def _x(n=6, d=3, seed=0):
     return torch.randn(n, d, generator=torch.Generator().manual_seed(seed), dtype=torch.float64)
 
 
-@pytest.mark.parametrize("cls", [BoxPredictor, EllipsoidPredictor, PICNNPredictor])
+@pytest.mark.parametrize("cls", [BoxPredictor, AdditiveBoxPredictor, EllipsoidPredictor,
+                                 PICNNPredictor])
 def test_membership_agrees_with_score(cls):
     torch.manual_seed(0)
     model = cls(nn.Identity(), 3, 2).double()
@@ -51,3 +52,27 @@ def test_predictors_reject_bad_input():
         model.score(torch.full((2, 3), float("nan")), torch.zeros(2, 2))
     with pytest.raises(ValueError, match="feat_dim"):
         BoxPredictor(nn.Identity(), 4, 2).score(torch.zeros(2, 3), torch.zeros(2, 2))
+
+
+def test_additive_box_coverage_is_within_the_conformal_bounds_on_exchangeable_data():
+    """Over 300 exchangeable draws of (calibration, test) data, mean test coverage of the additive
+    box lies in [1 − α, 1 − α + 1/(n+1)] up to Monte-Carlo error (any fixed score function)."""
+    torch.manual_seed(0)
+    model = AdditiveBoxPredictor(nn.Identity(), 3, 2).double()
+    rng = np.random.default_rng(0)
+    alpha, n = 0.1, 49
+    covs = []
+    with torch.no_grad():
+        for _ in range(300):
+            x = torch.tensor(rng.normal(size=(n + 200, 3)))
+            y = x[:, :2] * 0.5 + torch.tensor(rng.standard_t(4, size=(n + 200, 2))) * (1 + x[:, 2:].abs())
+            cal = ConformalCalibrator(alpha)
+            cal.calibrate(model.score(x[:n], y[:n]))
+            covs.append(cal.coverage(model.score(x[n:], y[n:])))
+    lo, hi = cal.bounds
+    m, se = float(np.mean(covs)), float(np.std(covs) / np.sqrt(len(covs)))
+    assert lo - 3 * se <= m <= hi + 3 * se, (m, lo, hi, se)
+    # the calibrated box contains exactly the points with score <= q (radius r + q, clipped at 0)
+    c, r = model.set_params(x[:5], cal.q)
+    inside = ((y[:5] - c).abs() <= r + 1e-12).all(-1)
+    assert torch.equal(inside, model.score(x[:5], y[:5]) <= cal.q)
