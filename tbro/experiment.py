@@ -13,6 +13,7 @@ fixed thread count, so a cell's row is bit-identical whichever executor ran it.
 from __future__ import annotations
 
 import copy
+import json
 import os
 import sys
 import time
@@ -220,6 +221,29 @@ def cell_job(spec: DomainSpec | None, domain: SupervisedDomain | None, cell: Cel
 
 
 # ----------------------------------------------------------------------------- the runner
+#: config fields that only select cells; every other field determines the models of a run folder
+GRID_FIELDS = ("seeds", "sets", "methods", "alphas")
+
+
+def _check_settings(run_dir: Path, name: str, config: dict[str, Any]) -> None:
+    """Refuse a run folder whose models were made with other settings (anything but the grid)."""
+    path = run_dir / "config.json"
+    if not path.exists():
+        return
+    old = json.loads(path.read_text())
+    new = {"domain": name, **config}
+    diff = sorted(k for k in set(old) | set(new)
+                  if k not in GRID_FIELDS and _plain(old.get(k)) != _plain(new.get(k)))
+    if diff:
+        raise ValueError(f"run_dir {run_dir} holds models made with other settings ({', '.join(diff)}"
+                         f"); cached models are only reused for identical settings: use a new "
+                         "run folder (--out), or change only seeds/sets/methods/alphas")
+
+
+def _plain(v: Any) -> Any:
+    return json.loads(json.dumps(v, default=str))
+
+
 def _order(rows: dict[Cell, dict[str, Any]], cells: list[Cell]) -> list[dict[str, Any]]:
     index = {c: i for i, c in enumerate(cells)}
     return [rows[c] for c in sorted(rows, key=lambda c: (index.get(c, len(index)), c))]
@@ -238,6 +262,7 @@ def run_experiment(domain: SupervisedDomain, run_dir: str | Path, progress: bool
     (run_dir / "models").mkdir(parents=True, exist_ok=True)
     (run_dir / "losses").mkdir(exist_ok=True)
     config = to_dict(domain.config)
+    _check_settings(run_dir, domain.name, config)
     atomic_write_json(run_dir / "config.json", {"domain": domain.name, **config})
     csv_path = run_dir / "results.csv"
     prov = provenance({"domain": domain.name, **config})

@@ -137,3 +137,15 @@ def test_ray_executor_reports_a_crashed_worker():
         ex.close()
     assert done["add"].result == 2
     assert not done["die"].ok
+
+
+def test_a_run_folder_refuses_other_settings_but_grows_its_grid(tmp_path):
+    over = {**SMALL, "sets": ("box",), "alphas": (0.1,), "methods": ("eto",)}
+    Newsvendor.from_preset("quick", over).run(tmp_path, progress=False)
+    # more cells with the same settings reuse the models: fine
+    Newsvendor.from_preset("quick", {**over, "methods": ("eto", "nominal")}).run(
+        tmp_path, progress=False)
+    assert len(pd.read_csv(tmp_path / "results.csv")) == 2
+    # other training settings would silently reuse models trained differently: refused
+    with pytest.raises(ValueError, match="epochs"):
+        Newsvendor.from_preset("quick", {**over, "epochs": 4}).run(tmp_path, progress=False)
