@@ -102,6 +102,10 @@ class SupervisedConfig:
     the conformal threshold, one for the task loss) and early-stopping patience; 0 = as ETO.
     ``online_gamma`` / ``online_window``: the ``eto_online`` method's ACI step size and rolling
     window of labelled scores (0: all of them), see :class:`tbro.OnlineConformal`.
+    ``e2e_lrs`` / ``e2e_w_preds``: E2E candidates (learning rates; prediction weights, the task
+    weight being 1 − w_pred, 0 = task only); every E2E cell trains their product and keeps the
+    one best on the *validation* task loss (empty: just ``e2e_lr`` / ``w_pred``, ``w_task``).
+    ``q_penalty``: E2E adds ``q_penalty · q²`` to the task loss.
     """
 
     set_kinds: ClassVar[tuple[str, ...]] = ("box", "ellipsoid", "picnn")
@@ -123,6 +127,9 @@ class SupervisedConfig:
     e2e_patience: int = 0
     online_gamma: float = 0.005
     online_window: int = 0
+    e2e_lrs: tuple[float, ...] = ()
+    e2e_w_preds: tuple[float, ...] = ()
+    q_penalty: float = 0.0
 
     def __post_init__(self) -> None:
         bad = [m for m in self.methods if m not in METHODS]
@@ -146,6 +153,12 @@ class SupervisedConfig:
         if not (self.online_gamma >= 0 and self.online_window >= 0):
             raise ValueError("online_gamma and online_window must be >= 0, got "
                              f"{self.online_gamma}, {self.online_window}")
+        if any(not lr > 0 for lr in self.e2e_lrs):
+            raise ValueError(f"e2e_lrs must all be positive, got {self.e2e_lrs}")
+        if any(not 0 <= w <= 1 for w in self.e2e_w_preds):
+            raise ValueError(f"e2e_w_preds must lie in [0, 1], got {self.e2e_w_preds}")
+        if not self.q_penalty >= 0:
+            raise ValueError(f"q_penalty must be >= 0, got {self.q_penalty}")
         if not (self.lr > 0 and self.e2e_lr > 0):
             raise ValueError(f"lr and e2e_lr must be positive, got {self.lr}, {self.e2e_lr}")
 
@@ -220,7 +233,19 @@ class SupervisedDomain(Domain):
         return TrainConfig(epochs=c.e2e_epochs, batch_size=c.e2e_batch_size or c.batch_size,
                            lr=c.e2e_lr, weight_decay=c.weight_decay, alpha=alpha, w_pred=c.w_pred,
                            w_task=c.w_task, aggregator=METHODS[method],
-                           patience=c.e2e_patience or c.patience, seed=seed)
+                           patience=c.e2e_patience or c.patience, seed=seed,
+                           q_penalty=c.q_penalty)
+
+    def e2e_candidates(self, method: str, seed: int, alpha: float) -> list[TrainConfig]:
+        """The E2E configurations a cell tries (one unless ``e2e_lrs`` / ``e2e_w_preds`` are set)."""
+        import dataclasses
+
+        base = self.train_config(method, seed, alpha)
+        c = self.config
+        if not (c.e2e_lrs or c.e2e_w_preds):
+            return [base]
+        return [dataclasses.replace(base, lr=lr, w_pred=w, w_task=1.0 - w)
+                for lr in (c.e2e_lrs or (base.lr,)) for w in (c.e2e_w_preds or (base.w_pred,))]
 
     def extra_metrics(self, set_kind: str, model: SetPredictor, splits: DataSplits,
                       alpha: float, task: RobustTask) -> dict[str, float]:

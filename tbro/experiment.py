@@ -194,30 +194,51 @@ def cell_job(spec: DomainSpec | None, domain: SupervisedDomain | None, cell: Cel
     eto = _load(dom.make_predictor(cell.set, splits), models / f"eto_{cell.set}_seed{cell.seed}.pt")
     model = eto
     decision = BASELINE_DECISIONS.get(cell.method, "robust")
+    selection: dict[str, Any] = {}
     if cell.method not in BASELINE_DECISIONS:
-        model = copy.deepcopy(eto)
-        path = models / f"{cell.model_stem}.pt"
-        if path.exists():
-            _load(model, path)
-        else:
-            cfg = dom.train_config(cell.method, cell.seed, cell.alpha)
-            ck = path.with_suffix(".ckpt")
-            trainer = E2ETrainer(task, cfg, checkpoint=ck, progress=progress,
-                                 desc=f"{cell.method} {cell.set} a={cell.alpha} seed {cell.seed}")
-            trainer.fit(model, splits)
-            atomic_torch_save(model.state_dict(), path)
-            atomic_write_csv(models / f"{cell.model_stem}_history.csv", trainer.history)
-            ck.unlink(missing_ok=True)
+        candidates = dom.e2e_candidates(cell.method, cell.seed, cell.alpha)
+        best_val, model = float("inf"), None
+        for i, cfg in enumerate(candidates):
+            stem = cell.model_stem if len(candidates) == 1 else f"{cell.model_stem}_c{i}"
+            cand, val = _train_e2e(eto, task, splits, cfg, models, stem, progress,
+                                   f"{cell.method} {cell.set} a={cell.alpha} seed {cell.seed}")
+            if model is None or val < best_val:  # ties keep the earlier candidate
+                best_val, model, chosen = val, cand, cfg
+        if len(candidates) > 1:  # the chosen one is the cell's model (plots load it)
+            atomic_torch_save(model.state_dict(), models / f"{cell.model_stem}.pt")
+            selection = {"extra_selected_lr": chosen.lr, "extra_selected_w_pred": chosen.w_pred,
+                         "val_task_loss": best_val, "candidates": len(candidates)}
     m, losses = evaluate_with_losses(
         model, task, splits, cell.alpha, decision=decision,
         online={"gamma": dom.config.online_gamma, "window": dom.config.online_window})
     m.update(dom.extra_metrics(cell.set, model, splits, cell.alpha, task))
+    m.update(selection)
     atomic_write_csv(Path(run_dir) / "losses" / f"{cell.loss_stem}.csv",
                      [{"index": i, "loss": float(v)} for i, v in enumerate(losses.tolist())])
     prov = provenance({"domain": dom.name, **to_dict(dom.config)})
     row = {"seed": cell.seed, "set": cell.set, "method": cell.method, "alpha": cell.alpha, **m,
            **prov}
     return {"row": row, "seconds": time.perf_counter() - t0, "pid": os.getpid()}
+
+
+def _train_e2e(eto: SetPredictor, task: RobustTask, splits: DataSplits, cfg: Any, models: Path,
+               stem: str, progress: bool, desc: str) -> tuple[SetPredictor, float]:
+    """Fine-tune a copy of ``eto`` (or load it if trained); returns it and its best validation
+    task loss (from the saved history)."""
+    model = copy.deepcopy(eto)
+    path, hist_path = models / f"{stem}.pt", models / f"{stem}_history.csv"
+    if path.exists() and hist_path.exists():
+        _load(model, path)
+        hist = pd.read_csv(hist_path)
+        return model, float(hist["val"].min())
+    ck = path.with_suffix(".ckpt")
+    trainer = E2ETrainer(task, cfg, checkpoint=ck, progress=progress, desc=desc)
+    trainer.fit(model, splits)
+    atomic_torch_save(model.state_dict(), path)
+    atomic_write_csv(hist_path, trainer.history)
+    ck.unlink(missing_ok=True)
+    vals = [h["val"] for h in trainer.history if h.get("val") is not None]
+    return model, float(min(vals)) if vals else float("inf")
 
 
 # ----------------------------------------------------------------------------- the runner

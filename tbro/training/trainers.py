@@ -57,7 +57,8 @@ class TrainConfig:
 
     ``keep_start``: the starting model is validated before the first epoch and is a candidate
     for the best-on-validation model, so fine-tuning (E2E from ETO) never returns a model worse
-    on validation than the one it started from.
+    on validation than the one it started from. ``q_penalty``: E2E adds ``q_penalty · q²`` (q the
+    batch's conformal threshold) to the task loss.
     """
 
     epochs: int = 20
@@ -72,6 +73,7 @@ class TrainConfig:
     seed: int = 0
     grad_clip: float = 10.0
     keep_start: bool = True
+    q_penalty: float = 0.0
 
     def __post_init__(self) -> None:
         check_alpha(self.alpha)
@@ -80,6 +82,8 @@ class TrainConfig:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
         if self.lr <= 0:
             raise ValueError(f"lr must be positive, got {self.lr}")
+        if not self.q_penalty >= 0:
+            raise ValueError(f"q_penalty must be >= 0, got {self.q_penalty}")
         if self.aggregator not in AGGREGATORS:
             raise ValueError(f"aggregator must be one of {sorted(AGGREGATORS)}, got "
                              f"{self.aggregator!r}")
@@ -224,6 +228,8 @@ class E2ETrainer(_Trainer):
                 sums["failed"] += float(len(tsk))
                 continue
             task = losses[ok].mean()
+            if cfg.q_penalty:  # keeps a task-only objective from inflating the sets
+                task = task + cfg.q_penalty * q**2
             pred = model.pred_loss(X[idx], Y[idx])
             params_list = [p for p in model.parameters() if p.requires_grad]
             self.aggregator.backward([pred, task], params_list)

@@ -149,3 +149,21 @@ def test_a_run_folder_refuses_other_settings_but_grows_its_grid(tmp_path):
     # other training settings would silently reuse models trained differently: refused
     with pytest.raises(ValueError, match="epochs"):
         Newsvendor.from_preset("quick", {**over, "epochs": 4}).run(tmp_path, progress=False)
+
+
+def test_e2e_candidates_are_selected_on_validation(tmp_path):
+    over = {**SMALL, "sets": ("box",), "alphas": (0.2,), "methods": ("eto", "e2e"),
+            "e2e_lrs": (1e-3, 5.0), "e2e_w_preds": (0.0, 0.8), "e2e_epochs": 2, "q_penalty": 0.01}
+    Newsvendor.from_preset("quick", over).run(tmp_path, progress=False)
+    row = pd.read_csv(tmp_path / "results.csv").set_index("method").loc["e2e"]
+    assert row["candidates"] == 4
+    vals = {}
+    for i, (lr, w) in enumerate([(1e-3, 0.0), (1e-3, 0.8), (5.0, 0.0), (5.0, 0.8)]):
+        h = pd.read_csv(tmp_path / "models" / f"e2e_box_a0.2_seed0_c{i}_history.csv")
+        vals[(lr, w)] = h["val"].min()
+        assert h["epoch"].iloc[0] == -1  # the ETO start is a candidate in every run
+    best = min(vals, key=lambda k: (vals[k], list(vals).index(k)))
+    assert (row["extra_selected_lr"], row["extra_selected_w_pred"]) == best
+    assert row["val_task_loss"] == pytest.approx(vals[best])
+    with pytest.raises(ValueError, match="e2e_w_preds"):
+        tbro.SupervisedConfig(e2e_w_preds=(1.5,))
