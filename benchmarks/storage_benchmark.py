@@ -76,6 +76,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--plan", action="store_true", help="print the cells and exit")
     p.add_argument("--report-only", action="store_true",
                    help="rewrite the summary table and plot from the CSV and exit")
+    p.add_argument("--publish-only", action="store_true",
+                   help="publish the cells finished so far in the run folder (e.g. while a long "
+                        "run is still going) and exit")
     return p.parse_args(argv)
 
 
@@ -167,6 +170,9 @@ def main(argv: list[str] | None = None) -> int:
     pending = [c for c in cells if c not in done]
     print(f"storage benchmark: {len(cells)} cells, {len(cells) - len(pending)} done, "
           f"{len(pending)} to run -> {csv_path}", flush=True)
+    if args.publish_only:
+        publish(run_dir, csv_path, cells, args.shuffle)
+        return 0
     if args.plan:
         for c in cells:
             print(("done " if c in done else "pending ") + " ".join(map(str, c)))
