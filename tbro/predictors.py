@@ -220,6 +220,17 @@ class PICNNPredictor(SetPredictor):
     def point(self, x):
         return self.mean(self.features(x))
 
+    @torch.no_grad()
+    def eps_ratio(self, x: torch.Tensor, y: torch.Tensor) -> float:
+        """Median over members of ``ε‖y − μ − y_ref‖₁ / |learned part of g|``: above 1 the set is
+        mostly the ε-ball that guarantees compactness rather than the learned shape."""
+        f = self.features(x)
+        r = y - self.mean(f)
+        g = self.picnn(f, r)
+        eps_term = self.picnn.eps * (r - self.picnn.y_ref).abs().sum(-1)
+        learned = (g - eps_term).abs().clamp_min(1e-12)
+        return float((eps_term / learned).median())
+
     def set_params(self, x, q):
         f = self.features(x)
         mu = self.mean(f)

@@ -189,6 +189,8 @@ class StorageDomain(tbro.SupervisedDomain):
         """Perfect foresight, price RMSE and (PICNN) guard statistics on the test split.
 
         ``extra_q_guard_frac``: share of test days whose q was lifted to min g + δ (empty set).
+        ``extra_picnn_eps_ratio``: median on calibration days of the ε-term of the PICNN score over
+        its learned part (above 1: the set is mostly the ε-ball).
         ``extra_bound_hit_frac``: share of ``bound_check_days`` evenly spaced test days on which
         the worst-case price of a traded hour lies on the price bounds, i.e. the set was clipped
         by ``[price_lower, price_upper]`` where it mattered.
@@ -203,6 +205,7 @@ class StorageDomain(tbro.SupervisedDomain):
         }
         if set_kind != "picnn":
             return out
+        out["extra_picnn_eps_ratio"] = model.eps_ratio(*splits.cal)
         cal = tbro.ConformalCalibrator(alpha)
         q = cal.calibrate(model.score(*splits.cal))
         if not math.isfinite(q):

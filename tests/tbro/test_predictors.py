@@ -76,3 +76,15 @@ def test_additive_box_coverage_is_within_the_conformal_bounds_on_exchangeable_da
     c, r = model.set_params(x[:5], cal.q)
     inside = ((y[:5] - c).abs() <= r + 1e-12).all(-1)
     assert torch.equal(inside, model.score(x[:5], y[:5]) <= cal.q)
+
+
+def test_picnn_eps_ratio_grows_with_eps():
+    x = _x(40)
+    y = torch.randn(40, 2, dtype=torch.float64, generator=torch.Generator().manual_seed(4))
+    ratios = []
+    for eps in (0.01, 1.0):
+        torch.manual_seed(0)
+        model = PICNNPredictor(nn.Identity(), 3, 2, eps=eps).double()
+        ratios.append(model.eps_ratio(x, y))
+    assert 0 < ratios[0] < ratios[1]
+    assert ratios[1] == pytest.approx(100 * ratios[0], rel=1e-6)  # same weights, ε scaled 100x
