@@ -99,7 +99,8 @@ def _done(csv_path: Path) -> set[tuple[str, str, float, int]]:
 def publish(run_dir: Path, csv_path: Path, cells: list[tuple[str, str, float, int]],
             shuffle: bool) -> None:
     """Append the run folder's rows of ``cells`` that the benchmark CSV lacks (with their wall
-    time from ``timings.csv``), then rewrite the summary table and the plot."""
+    time from ``timings.csv``), rewrite the summary table and the plot, the paired tables, and
+    copy the per-epoch E2E histories to ``<csv stem>_histories/``."""
     res_path = run_dir / "results.csv"
     if res_path.exists():
         res = pd.read_csv(res_path)
@@ -122,6 +123,10 @@ def publish(run_dir: Path, csv_path: Path, cells: list[tuple[str, str, float, in
         write_storage_report(pd.read_csv(csv_path),
                              csv_path.with_name(csv_path.stem + "_summary.md"),
                              csv_path.with_name(csv_path.stem + "_task_loss_vs_alpha.png"))
+    hist_dir = csv_path.with_name(f"{csv_path.stem}_histories")
+    for h in sorted((run_dir / "models").glob("*_history.csv")):  # per-epoch E2E histories
+        hist_dir.mkdir(exist_ok=True)
+        tbro.io.atomic_write_text(hist_dir / h.name, h.read_text())
     if res_path.exists():
         rows = pd.read_csv(res_path)
         for baseline in ("eto", "nominal"):
