@@ -33,6 +33,7 @@ if str(REPO) not in sys.path:
     sys.path.insert(0, str(REPO))
 
 import tbro  # noqa: E402
+from tbro.experiment import Cell  # noqa: E402
 from tbro.report import format_paired, paired_differences, write_table  # noqa: E402
 from tbro_domains.storage.domain import (  # noqa: E402
     StorageDomain,
@@ -113,7 +114,7 @@ def publish(run_dir: Path, csv_path: Path, cells: list[tuple[str, str, float, in
             key = (r["method"], r["set"], float(r["alpha"]), int(r["seed"]))
             if key not in wanted or key in done:
                 continue
-            name = f"seed{key[3]}/{key[1]}/{key[0]}/a{key[2]:g}"
+            name = Cell(key[3], key[1], key[0], key[2]).name
             r.update({"split": "shuffle" if shuffle else "shift",
                       "cell_seconds": seconds.get(name, float("nan")),
                       "finished_utc": dt.datetime.now(dt.UTC).strftime("%Y-%m-%dT%H:%M:%SZ")})

@@ -8,6 +8,7 @@ family, and :mod:`tbro.experiment` runs the ETO / E2E grid.
 from __future__ import annotations
 
 import abc
+import dataclasses
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -238,8 +239,6 @@ class SupervisedDomain(Domain):
 
     def e2e_candidates(self, method: str, seed: int, alpha: float) -> list[TrainConfig]:
         """The E2E configurations a cell tries (one unless ``e2e_lrs`` / ``e2e_w_preds`` are set)."""
-        import dataclasses
-
         base = self.train_config(method, seed, alpha)
         c = self.config
         if not (c.e2e_lrs or c.e2e_w_preds):

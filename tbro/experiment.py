@@ -35,6 +35,7 @@ from tbro.predictors import SetPredictor
 from tbro.provenance import provenance
 from tbro.report import (
     format_paired,
+    loss_file,
     paired_differences,
     summarize,
     write_summary,
@@ -68,11 +69,6 @@ class Cell:
     @property
     def name(self) -> str:
         return f"seed{self.seed}/{self.set}/{self.method}/a{self.alpha:g}"
-
-    @property
-    def loss_stem(self) -> str:
-        """File stem of the cell's per-test-member losses (``losses/STEM.csv``)."""
-        return f"{self.method}_{self.set}_a{self.alpha}_seed{self.seed}"
 
     @property
     def model_stem(self) -> str:
@@ -213,7 +209,7 @@ def cell_job(spec: DomainSpec | None, domain: SupervisedDomain | None, cell: Cel
         online={"gamma": dom.config.online_gamma, "window": dom.config.online_window})
     m.update(dom.extra_metrics(cell.set, model, splits, cell.alpha, task))
     m.update(selection)
-    atomic_write_csv(Path(run_dir) / "losses" / f"{cell.loss_stem}.csv",
+    atomic_write_csv(loss_file(Path(run_dir), cell.method, cell.set, cell.alpha, cell.seed),
                      [{"index": i, "loss": float(v)} for i, v in enumerate(losses.tolist())])
     prov = provenance({"domain": dom.name, **to_dict(dom.config)})
     row = {"seed": cell.seed, "set": cell.set, "method": cell.method, "alpha": cell.alpha, **m,

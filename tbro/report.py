@@ -133,7 +133,8 @@ def plot_summary(summary: pd.DataFrame, path: Path) -> None:
     save_figure(fig, path)
 
 
-def _loss_file(run_dir: Path, method: str, kind: str, alpha: float, seed: int) -> Path:
+def loss_file(run_dir: Path, method: str, kind: str, alpha: float, seed: int) -> Path:
+    """Where a cell's per-member losses live (written by the runner, read here)."""
     return Path(run_dir) / "losses" / f"{method}_{kind}_a{alpha}_seed{seed}.csv"
 
 
@@ -175,8 +176,8 @@ def paired_differences(run_dir: Path, results: pd.DataFrame, baseline: str = "et
         for method in [m for m in dict.fromkeys(g["method"]) if m != baseline]:
             cols = []
             for seed in seeds:
-                fm = _loss_file(run_dir, method, kind, alpha, seed)
-                fb = _loss_file(run_dir, baseline, kind, alpha, seed)
+                fm = loss_file(run_dir, method, kind, alpha, seed)
+                fb = loss_file(run_dir, baseline, kind, alpha, seed)
                 if fm.exists() and fb.exists():
                     lm = pd.read_csv(fm)["loss"].to_numpy()
                     lb = pd.read_csv(fb)["loss"].to_numpy()

@@ -219,9 +219,9 @@ class StorageDomain(tbro.SupervisedDomain):
                          .round().astype(int))
         uset = model.make_set()
         sub = tuple(p[days] for p in params)
-        res = task.decide(uset, sub)
-        hits = bound_hits(task.problem_set(uset), task.problem_params(uset, sub),
-                          res.solution[0], res.solution[1])
+        pp = task.problem_params(uset, sub)
+        res = task.layer(uset)(*pp)
+        hits = bound_hits(task.problem_set(uset), pp, res.solution[0], res.solution[1])
         out["extra_bound_hit_frac"] = float(hits.mean())
         return out
 

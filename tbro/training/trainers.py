@@ -304,7 +304,6 @@ def evaluate_with_losses(model: SetPredictor | None, task: Any, splits: DataSpli
         out["coverage"] = cal.coverage(model.score(X, Y))
         out["q"] = q
         out["coverage_lo"], out["coverage_hi"] = cal.bounds
-        uset = model.make_set()
     if decision == "online":
         from tbro.online_calibration import OnlineConformal
 
@@ -315,6 +314,7 @@ def evaluate_with_losses(model: SetPredictor | None, task: Any, splits: DataSpli
         q_all = torch.tensor(qs, dtype=torch.float64)
         q = float(q_all.mean())
         out.update({"coverage": float(cov.mean()), "q": q})
+    if decision in ("robust", "online"):
         uset = model.make_set()
     losses = torch.full((len(X),), math.nan, dtype=torch.float64)
     if decision not in ("robust", "online") or math.isfinite(q):
