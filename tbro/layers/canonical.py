@@ -98,6 +98,12 @@ class CanonicalProblem:
                                           "the canonical "
                              "form would drop them")
         self.dims = ConeDims(int(dims.zero), int(dims.nonneg), tuple(int(k) for k in dims.soc))
+        # rows of each canonical constraint (cvxpy keeps the ids of the user's constraints)
+        self._constraint_rows: dict[int, slice] = {}
+        offset = 0
+        for con in pp.constraints:
+            self._constraint_rows[con.id] = slice(offset, offset + int(con.size))
+            offset += int(con.size)
         self.sense = 1.0 if isinstance(problem.objective, cp.Minimize) else -1.0
         self.n = int(pp.x.size)
 
@@ -149,6 +155,15 @@ class CanonicalProblem:
                 self._P_cols_t = torch.from_numpy(self.P_cols.astype(np.int64))
         self._maps_t = {k: (m, sp.csr_matrix(m.T)) for k, m in
                         (("q", self.q_map), ("A", self.A_map), ("P", self.P_map)) if m is not None}
+
+    def constraint_rows(self, constraint: cp.Constraint) -> slice:
+        """The solver-form rows of one of the problem's constraints (for reading its duals)."""
+        rows = self._constraint_rows.get(constraint.id)
+        if rows is None:
+            raise ValueError(f"constraint '{constraint}' is not a constraint of the canonical "
+                             "problem (cvxpy rewrote it; only constraints kept as written have "
+                             "duals)")
+        return rows
 
     # -- parameters → data -------------------------------------------------------------------
     def theta(self, tensors: Sequence[torch.Tensor]) -> torch.Tensor:

@@ -223,6 +223,7 @@ class _QPSolve(torch.autograd.Function):
         qv = q.detach().cpu().numpy()
         av = a_vals.detach().cpu().numpy()
         xs = np.full((bsz, n), np.nan)
+        zs = np.full((bsz, canon.m), np.nan)
         members: list[tuple[Any, ...] | None] = []
         reasons: list[str] = []
         tol = args.get("residual_tol", backend.residual_tol)
@@ -254,12 +255,14 @@ class _QPSolve(torch.autograd.Function):
                 reasons.append(f"member {i}: " + ", then ".join(tried))
                 continue
             xs[i] = x
+            zs[i] = z
             members.append((p, a, x, z, s))
         ctx.members = members
         ctx.canon = canon
         ctx.has_p = p_vals is not None
         ctx.backend = backend
         backend.last_reasons = reasons
+        backend.last_duals = zs
         ok = torch.tensor([m is not None for m in members], dtype=torch.bool)
         ctx.mark_non_differentiable(ok)
         return torch.from_numpy(xs).to(q), ok
@@ -335,6 +338,13 @@ class QPBackend(LayerBackend):
         self._cones = clarabel_cones(self.canon.dims)
         self.last_reasons: list[str] = []
         self.last_backward_notes: list[str] = []
+        self.last_duals = np.zeros((0, self.canon.m))
+
+    def dual_values(self, constraint: cp.Constraint) -> np.ndarray:
+        """Multipliers ``y`` of one constraint in the last solve, shape (B, size); NaN rows for
+        failed members. Sign: the sensitivity ``y = ∂value/∂rhs`` of a constraint ``lhs == rhs`` /
+        ``lhs <= rhs`` (the negative of cvxpy's ``dual_value`` for an equality)."""
+        return -self.last_duals[:, self.canon.constraint_rows(constraint)]
 
     def solve_member(self, solver: str, settings: dict[str, Any], p: sp.csc_matrix, q: np.ndarray,
                      a: sp.csc_matrix, b: np.ndarray

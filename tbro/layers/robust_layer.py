@@ -89,6 +89,7 @@ class RobustLayer(nn.Module):
         except SolverFailure as exc:  # this backend cannot take this problem
             raise UnsupportedProblemError(str(exc)) from exc
         self.last_failures: list[str] = []
+        self._last_unbatched = False
 
     @classmethod
     def from_robust(cls, rp: Any, variables: Sequence[cp.Variable], **kw: Any) -> RobustLayer:
@@ -130,6 +131,17 @@ class RobustLayer(nn.Module):
                else t.to(dtype) for p, t in zip(self.parameters_, out, strict=True)]
         return out, batch
 
+    def dual_values(self, constraint: cp.Constraint) -> torch.Tensor:
+        """Multipliers of ``constraint`` in the last forward call, (B, size) (no gradient).
+
+        Available with the ``"qp"`` backend; unbatched calls give shape (size,).
+        """
+        if not hasattr(self.backend, "dual_values"):
+            raise UnsupportedProblemError(f"the {self.backend.name!r} backend returns no duals; "
+                                          "use backend='qp'")
+        y = torch.from_numpy(self.backend.dual_values(constraint).copy())
+        return y[0] if self._last_unbatched else y
+
     @property
     def backend_name(self) -> str:
         return self.backend.name
@@ -143,6 +155,7 @@ class RobustLayer(nn.Module):
         batched, batch = self._prepare(tensors)
         out = self.backend.solve(batched, dict(solver_args or {}))
         self.last_failures = list(out.reasons)
+        self._last_unbatched = batch is None
         solution, value, ok = list(out.solution), out.value, out.ok
         if batch is None:
             solution = [s[0] for s in solution]
