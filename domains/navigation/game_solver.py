@@ -124,16 +124,20 @@ class GameSolver:
             row_lo.append(np.r_[np.full(len(rows), -_INF), 1.0])
             bnd = np.flatnonzero(keep_b)
             maps.append((rows, bnd, off + col[bnd], coef[bnd]))
-        mat = sp.csc_matrix(np.vstack(bodies))
+        dense_t = np.vstack(bodies).T                          # column-major triplets
+        cols, rows_nz = np.nonzero(dense_t)
+        start = np.zeros(self.ncol + 1, dtype=np.int32)
+        np.cumsum(np.bincount(cols, minlength=self.ncol), out=start[1:])
         lp = highspy.HighsLp()
-        lp.num_col_, lp.num_row_ = self.ncol, mat.shape[0]
+        lp.num_col_, lp.num_row_ = self.ncol, dense_t.shape[1]
         cost = np.zeros(self.ncol)
         cost[0] = -1.0                                         # maximise t
         lp.col_cost_, lp.col_lower_, lp.col_upper_ = cost, lower, upper
         lp.row_lower_, lp.row_upper_ = np.concatenate(row_lo), np.concatenate(row_up)
         lp.a_matrix_.format_ = highspy.MatrixFormat.kColwise
-        lp.a_matrix_.start_, lp.a_matrix_.index_, lp.a_matrix_.value_ = (
-            mat.indptr, mat.indices, mat.data)
+        lp.a_matrix_.start_ = start
+        lp.a_matrix_.index_ = rows_nz.astype(np.int32)
+        lp.a_matrix_.value_ = dense_t[cols, rows_nz]
         h = self._highs()
         h.passModel(lp)
         return h, maps
