@@ -17,8 +17,9 @@ the game solver's LP (columns / rows incl. generated path rows), rounds and acti
 
 Then the cost of planning inside PPO: one update of the default PPO config (8 envs × 128 steps)
 needs 128 batched plans of 8; it is timed at (5, 4) and (5, 6) cold and with warm starts along an
-episode (each step's row set starts from the previous step's; the features drift by N(0, 0.05²)
-per step), next to one PPO update of the OracleEgoMap agent measured in the same run.
+episode (each step starts from the previous step's path rows and simplex basis; the features
+drift by N(0, 0.05²) per step), next to one PPO update of the OracleEgoMap agent measured in the
+same run.
 
     python benchmarks/planner_speed.py [--cap 60] [--batches 1,16,256] [--quick]
 """
@@ -193,7 +194,7 @@ def planning_per_update(E: int, tau: int, steps: int, envs: int, warm: bool) -> 
         x = x + 0.05 * torch.randn(x.shape, dtype=x.dtype, generator=inst.gen)
         A, b = inst.lifts(x, m0)
         planner(A, b, warm=prev if warm else None)
-        prev = planner.last_active
+        prev = planner.last_warm
         rounds += planner.solver(N_TARGETS).last_iterations
     total = time.perf_counter() - t0
     return {"E": E, "tau": tau, "warm": warm, "plans": steps * envs,

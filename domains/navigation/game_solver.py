@@ -33,6 +33,17 @@ _INF = highspy.kHighsInf
 
 
 @dataclass
+class WarmStart:
+    """What one member's solve leaves for the next (e.g. the next step of an episode): its
+    generated path rows, in order, and the final simplex basis. The next solve starts from
+    these rows and, when the LP has the same shape, from this basis — exact either way (the
+    pricing test decides optimality), only faster."""
+
+    active: np.ndarray
+    basis: Any = None
+
+
+@dataclass
 class GameSolution:
     """One member's solution: value, plan λ (K,), beliefs m (n, V), lift multipliers ξ (n, R),
     lift points x = [m; σ] (n, V + n_aux), the generated path set and the iterations."""
@@ -44,20 +55,28 @@ class GameSolution:
     x: np.ndarray
     active: np.ndarray
     iterations: int
+    warm: WarmStart | None = None
 
 
 class GameSolver:
     """Row generation for nature's LP of one planner configuration (CPU, HiGHS, per member).
 
-    ``initial`` paths start the row set (the best paths against the uniform belief), ``add``
-    rows join per round, ``tol`` is the pricing tolerance (relative to ``1 + |value|``).
+    ``initial`` paths start the row set (the best paths against the uniform belief; default 64,
+    256 for libraries of 2,000 paths or more), ``add`` rows join per round (32 / 64), ``tol`` is
+    the pricing tolerance (relative to ``1 + |value|``).
     """
 
     def __init__(self, library: PathLibrary, n_targets: int, n_rows: int, n_aux: int,
-                 initial: int = 64, add: int = 32, tol: float = 1e-9, max_rounds: int = 200) -> None:
+                 initial: int | None = None, add: int | None = None, tol: float = 1e-9,
+                 max_rounds: int = 200) -> None:
         self.lib = library
         self.n, self.R, self.n_aux = int(n_targets), int(n_rows), int(n_aux)
-        self.initial, self.add, self.tol, self.max_rounds = initial, add, tol, max_rounds
+        big = library.K >= 2000  # measured: (64, 32) up to E = 10, τ = 6; (256, 64) at (20, 8)
+        self.initial = int(initial if initial is not None else (256 if big else 64))
+        self.add = int(add if add is not None else (64 if big else 32))
+        if self.initial < 1 or self.add < 1:
+            raise ValueError(f"initial and add must be >= 1, got {self.initial}, {self.add}")
+        self.tol, self.max_rounds = tol, max_rounds
         V = library.V
         self.cols_per = V + self.n_aux
         self.ncol = 1 + self.n * self.cols_per
@@ -92,59 +111,59 @@ class GameSolver:
         n, R, V, cp_ = self.n, self.R, self.lib.V, self.cols_per
         lower = np.full(self.ncol, -_INF)
         upper = np.full(self.ncol, _INF)
-        bodies, row_up, row_lo, maps = [], [], [], []
+        nonzero = A != 0                                       # (n, R, C)
+        nnz = nonzero.sum(-1)
+        col = nonzero.argmax(-1)
+        coef = np.take_along_axis(A, col[..., None], -1)[..., 0]
+        single = nnz == 1
+        starts, index, value, row_up, row_lo, maps = [], [], [], [], [], []
+        count = 0
+        ones = np.ones(V)
         for i in range(n):
-            Ai, bi = A[i], b[i]
-            nnz = (Ai != 0).sum(1)
-            col = np.argmax(Ai != 0, axis=1)
-            single = nnz == 1
-            # one bound per column and side; other singleton rows stay rows
-            coef = Ai[np.arange(R), col]
-            bound = np.where(single, bi / np.where(coef == 0, 1.0, coef), 0.0)
-            is_up = single & (coef > 0)
-            is_lo = single & (coef < 0)
-            keep_b = np.zeros(R, dtype=bool)
-            for mask in (is_up, is_lo):
+            keep_b = np.zeros(R, dtype=bool)          # one bound per column and side
+            for mask in (single[i] & (coef[i] > 0), single[i] & (coef[i] < 0)):
                 rows = np.flatnonzero(mask)
-                _, first = np.unique(col[rows], return_index=True)
-                keep_b[rows[first]] = True
-            is_up &= keep_b
-            is_lo &= keep_b
+                if rows.size:
+                    _, first = np.unique(col[i, rows], return_index=True)
+                    keep_b[rows[first]] = True
             off = 1 + i * cp_
-            lo_cols, up_cols = off + col[is_lo], off + col[is_up]
-            lower[off : off + V] = 0.0                        # m_i ≥ 0
-            lower[lo_cols] = np.maximum(lower[lo_cols], bound[is_lo])
-            upper[up_cols] = np.minimum(upper[up_cols], bound[is_up])
-            rows = np.flatnonzero(~keep_b)
-            body = np.zeros((len(rows) + 1, self.ncol))
-            body[:-1, off : off + cp_] = Ai[rows]
-            body[-1, off : off + V] = 1.0                      # 1ᵀm_i = 1
-            bodies.append(body)
-            row_up.append(np.r_[bi[rows], 1.0])
-            row_lo.append(np.r_[np.full(len(rows), -_INF), 1.0])
             bnd = np.flatnonzero(keep_b)
-            maps.append((rows, bnd, off + col[bnd], coef[bnd]))
-        dense_t = np.vstack(bodies).T                          # column-major triplets
-        cols, rows_nz = np.nonzero(dense_t)
-        start = np.zeros(self.ncol + 1, dtype=np.int32)
-        np.cumsum(np.bincount(cols, minlength=self.ncol), out=start[1:])
+            cb, ab = col[i, bnd], coef[i, bnd]
+            bound = b[i, bnd] / ab
+            up, lo = ab > 0, ab < 0
+            lower[off : off + V] = 0.0                        # m_i ≥ 0
+            np.maximum.at(lower, off + cb[lo], bound[lo])
+            np.minimum.at(upper, off + cb[up], bound[up])
+            rows = np.flatnonzero(~keep_b)
+            r_nz, c_nz = np.nonzero(nonzero[i, rows])         # row-major: sorted by row
+            starts.append(count + np.r_[0, np.cumsum(nnz[i, rows])[:-1]] if rows.size
+                          else np.zeros(0, dtype=np.int64))
+            starts.append(np.array([count + r_nz.size]))
+            index += [off + c_nz, off + np.arange(V)]         # the lift rows, then 1ᵀm_i = 1
+            value += [A[i, rows[r_nz], c_nz], ones]
+            count += r_nz.size + V
+            row_up.append(np.r_[b[i, rows], 1.0])
+            row_lo.append(np.r_[np.full(rows.size, -_INF), 1.0])
+            maps.append((rows, bnd, off + cb, ab))
         lp = highspy.HighsLp()
-        lp.num_col_, lp.num_row_ = self.ncol, dense_t.shape[1]
+        lp.num_col_ = self.ncol
+        lp.num_row_ = int(sum(len(r) for r in row_up))
         cost = np.zeros(self.ncol)
         cost[0] = -1.0                                         # maximise t
         lp.col_cost_, lp.col_lower_, lp.col_upper_ = cost, lower, upper
         lp.row_lower_, lp.row_upper_ = np.concatenate(row_lo), np.concatenate(row_up)
-        lp.a_matrix_.format_ = highspy.MatrixFormat.kColwise
-        lp.a_matrix_.start_ = start
-        lp.a_matrix_.index_ = rows_nz.astype(np.int32)
-        lp.a_matrix_.value_ = dense_t[cols, rows_nz]
+        lp.a_matrix_.format_ = highspy.MatrixFormat.kRowwise
+        lp.a_matrix_.start_ = np.r_[np.concatenate(starts), count].astype(np.int32)
+        lp.a_matrix_.index_ = np.concatenate(index).astype(np.int32)
+        lp.a_matrix_.value_ = np.concatenate(value)
         h = self._highs()
         h.passModel(lp)
         return h, maps
 
     def solve_member(self, A: np.ndarray, b: np.ndarray, c: np.ndarray,
-                     start: np.ndarray | None = None) -> GameSolution | str:
-        """Solve one member; returns the solution or a failure reason."""
+                     start: WarmStart | np.ndarray | None = None) -> GameSolution | str:
+        """Solve one member; returns the solution or a failure reason. ``start``: a
+        :class:`WarmStart` (rows and basis) or just path indices to start the rows from."""
         n, R, V, cp_ = self.n, self.R, self.lib.V, self.cols_per
         K = self.lib.K
         shift = n * self.lib.Gamma
@@ -152,9 +171,15 @@ class GameSolver:
         base_rows = h.getNumRow()
         active: list[int] = []
         in_set = np.zeros(K, dtype=bool)
-        first = self._start_order[: self.initial] if start is None else np.unique(
-            np.concatenate([np.asarray(start, dtype=np.int64), self._start_order[:2]]))
+        basis = None
+        if isinstance(start, WarmStart):
+            start, basis = start.active, start.basis
+        first = self._start_order[: self.initial] if start is None else np.asarray(
+            start, dtype=np.int64)
         self._add_rows(h, first, c, shift, active, in_set)
+        if basis is not None and len(basis.col_status) == self.ncol \
+                and len(basis.row_status) == h.getNumRow():
+            h.setBasis(basis)
         rounds = 0
         while True:
             h.run()
@@ -187,7 +212,8 @@ class GameSolver:
             xi[i, rows] = -row_dual[offset : offset + len(rows)]
             xi[i, bnd] = -col_dual[cols] / coef               # a bound's multiplier, per row
             offset += len(rows) + 1
-        return GameSolution(float(t), lam, ms, xi, xs, np.asarray(active), rounds)
+        warm = WarmStart(np.asarray(active), h.getBasis())
+        return GameSolution(float(t), lam, ms, xi, xs, np.asarray(active), rounds, warm)
 
     def _add_rows(self, h: Any, paths: np.ndarray, c: np.ndarray, shift: float,
                   active: list[int], in_set: np.ndarray) -> None:
@@ -213,7 +239,7 @@ class _GameValue(torch.autograd.Function):
 
     @staticmethod
     def forward(ctx: Any, A: torch.Tensor, b: torch.Tensor, c: torch.Tensor,
-                solver: GameSolver, starts: list[np.ndarray | None] | None
+                solver: GameSolver, starts: list[WarmStart | np.ndarray | None] | None
                 ) -> tuple[torch.Tensor, ...]:
         Bn, n = A.shape[0], A.shape[1]
         K, V = solver.lib.K, solver.lib.V
@@ -224,19 +250,22 @@ class _GameValue(torch.autograd.Function):
         xi = np.zeros((Bn, n, solver.R))
         xs = np.zeros((Bn, n, solver.cols_per))
         ok = np.zeros(Bn, dtype=bool)
-        reasons, actives, iters = [], [], []
+        reasons, actives, iters, warms = [], [], [], []
         for j in range(Bn):
             out = solver.solve_member(An[j], bn[j], cn[j],
                                       None if starts is None else starts[j])
             if isinstance(out, str):
                 reasons.append(f"member {j}: {out}")
                 actives.append(np.zeros(0, dtype=np.int64))
+                warms.append(None)
                 continue
             ok[j] = True
             value[j], lam[j], beliefs[j], xi[j], xs[j] = out.value, out.lam, out.beliefs, out.xi, out.x
             actives.append(out.active)
             iters.append(out.iterations)
+            warms.append(out.warm)
         solver.last_reasons, solver.last_active, solver.last_iterations = reasons, actives, iters
+        solver.last_warm = warms
         ctx.save_for_backward(torch.from_numpy(xi), torch.from_numpy(xs), torch.from_numpy(lam),
                               torch.from_numpy(ok))
         to = lambda a: torch.from_numpy(a).to(A)  # noqa: E731
@@ -255,7 +284,7 @@ class _GameValue(torch.autograd.Function):
 
 
 def solve_game(solver: GameSolver, A: torch.Tensor, b: torch.Tensor, c: torch.Tensor,
-               starts: list[np.ndarray | None] | None = None
+               starts: list[WarmStart | np.ndarray | None] | None = None
                ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
     """Batched ``(value, λ, beliefs, ok)``; A (B, n, R, V + n_aux), b (B, n, R), c (B, K)."""
     return _GameValue.apply(A, b, c, solver, starts)

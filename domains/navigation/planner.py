@@ -42,7 +42,7 @@ import torch
 from torch import nn
 
 import tbro
-from tbro_domains.navigation.game_solver import GameSolver, solve_game
+from tbro_domains.navigation.game_solver import GameSolver, WarmStart, solve_game
 from tbro_domains.navigation.path_library import AHEAD, BACK, LEFT, RIGHT, STAY, PathLibrary
 
 #: planner variants: which targets enter the game and the default length price κ
@@ -214,6 +214,7 @@ class SearchPlanner(_PlannerBase):
         self._games: dict[int, _Game] = {}
         self._solvers: dict[int, GameSolver] = {}
         self.last_active: list[np.ndarray] = []
+        self.last_warm: list[WarmStart | None] = []
         self.last_failures: list[str] = []
 
     @classmethod
@@ -243,12 +244,13 @@ class SearchPlanner(_PlannerBase):
 
     def forward(self, A: torch.Tensor, b: torch.Tensor, blocked: torch.Tensor | None = None,
                 nominal: torch.Tensor | None = None,
-                warm: Sequence[np.ndarray | None] | None = None) -> Plan:
+                warm: Sequence[WarmStart | np.ndarray | None] | None = None) -> Plan:
         """Plan for a batch: ``A`` (B, n, n_rows, V + n_aux), ``b`` (B, n, n_rows) are the
         targets' lifts (for S-MON, n = 1: the current target); ``blocked`` (B, V) optional;
         ``nominal`` (B, n, V) optional point forecasts (used by the FOUND rule instead of the
-        worst-case beliefs); ``warm`` (backend ``"game"``) the paths to start each member's row
-        generation from, e.g. the previous step's :attr:`last_active` (an exact warm start)."""
+        worst-case beliefs); ``warm`` (backend ``"game"``), per member, where to start its row
+        generation: the previous step's :attr:`last_warm` (its path rows and simplex basis) or
+        path indices — exact either way, only faster."""
         V = self.library.V
         if A.ndim != 4 or A.shape[2:] != (self.n_rows, V + self.n_aux):
             raise ValueError(f"A must have shape (B, n, {self.n_rows}, {V + self.n_aux}), got "
@@ -268,6 +270,7 @@ class SearchPlanner(_PlannerBase):
                                                  else list(warm))
             self.last_failures = list(solver.last_reasons)
             self.last_active = list(solver.last_active)
+            self.last_warm = list(solver.last_warm)
         else:
             game = self.game(n)
             lam, value, ok, beliefs = game.solve(A, b, c)

@@ -225,10 +225,17 @@ def test_warm_start_gives_the_same_plan_value():
     A, b = A.detach(), b.detach()
     planner = SearchPlanner.from_picnn(lib, net, solver_args={"initial": 4, "add": 4})
     cold = planner(A, b)
-    active = planner.last_active
-    warm = planner(A, b, warm=active)
-    assert torch.allclose(cold.value, warm.value, rtol=1e-10)
-    assert planner.solver(2).last_iterations == [1, 1]  # the previous rows certify at once
+    rounds = planner.solver(2).last_iterations
+    for start in (planner.last_warm, planner.last_active):  # rows and basis, or rows only
+        warm = planner(A, b, warm=start)
+        assert torch.allclose(cold.value, warm.value, rtol=1e-10)
+        assert planner.solver(2).last_iterations == [1, 1]  # the previous rows certify at once
+    assert max(rounds) > 1
+    # a perturbed instance from the previous basis: still the exact value
+    b2 = b + 1e-3
+    ref = SearchPlanner.from_picnn(lib, net)(A, b2)
+    again = planner(A, b2, warm=planner.last_warm)
+    assert torch.allclose(ref.value, again.value, rtol=1e-9)
 
 
 def test_blocked_cells_are_avoided():
@@ -264,3 +271,26 @@ def test_bad_inputs():
         SearchPlanner.from_picnn(lib, tbro.PICNN(2, 3, hidden=4))
     with pytest.raises(ValueError, match="at least one"):
         stack_lifts([])
+
+
+def test_picnn_set_at_its_minimum_gives_the_best_response_to_the_minimiser():
+    """q just above min_m g(x, m): Ω shrinks to the minimiser m⁰, and the robust plan's value is
+    the best response to m⁰ found by enumerating the library (to the set's width)."""
+    import cvxpy as cp
+
+    lib = PathLibrary(3, 4)
+    net, x, _ = picnn_instance(lib, 1, 1, seed=8)
+    lift = net.lift(x, torch.zeros(1, dtype=torch.float64))
+    A, b = lift.A[0].detach().numpy(), lift.b[0].detach().numpy()
+    V = lib.V
+    y = cp.Variable(A.shape[1])
+    score = A[-1] @ y - b[-1]  # the output row: g(x, m) at the lift's tightest σ
+    prob = cp.Problem(cp.Minimize(score), [A[:-1] @ y <= b[:-1], y[:V] >= 0, cp.sum(y[:V]) == 1])
+    prob.solve(solver=cp.CLARABEL)
+    m_min = np.clip(y.value[:V], 0, None)
+    q = torch.tensor([prob.value + 1e-9], dtype=torch.float64)
+    A_q, b_q = lifts(net, x, q, 1, 1)
+    plan = SearchPlanner.from_picnn(lib, net)(A_q.detach(), b_q.detach())
+    J = lib.W @ (m_min / m_min.sum())
+    assert float(plan.value[0]) == pytest.approx(J.min(), abs=1e-5)
+    assert np.all(J[plan.lam[0].numpy() > 1e-6] <= J.min() + 1e-4)
