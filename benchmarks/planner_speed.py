@@ -81,12 +81,17 @@ class Instances:
         return A.view(B, N_TARGETS, *A.shape[1:]), b.view(B, N_TARGETS, -1)
 
 
-def timed(fn, repeats: int = 1) -> float:
-    best = np.inf
+def timed(fn, repeats: int = 3, budget: float = 2.0) -> float:
+    """Best of ``repeats`` calls (fewer once ``budget`` seconds are spent): the machine is shared,
+    and the minimum is the least disturbed measurement."""
+    best, spent = np.inf, 0.0
     for _ in range(repeats):
         t0 = time.perf_counter()
         fn()
-        best = min(best, time.perf_counter() - t0)
+        dt = time.perf_counter() - t0
+        best, spent = min(best, dt), spent + dt
+        if spent > budget:
+            break
     return best
 
 
@@ -205,7 +210,8 @@ def planning_per_update(E: int, tau: int, steps: int, envs: int, warm: bool) -> 
 def markdown(rows: list[dict], ppo_s: float | None, ppo_rows: list[dict], meta: dict) -> str:
     out = ["# Search-planner speed (fast solver vs the builder's LP)", "",
            f"{meta['machine']}; torch {meta['torch']}, 1 thread; commit {meta['commit']}. "
-           f"Times are the best of one call per cell after a warm-up; ms per instance. "
+           f"Times are the best of up to 3 calls per cell (fewer past 2 s) after a warm-up; ms "
+           f"per instance. "
            f"cvxpylayers cells whose estimated time exceeds {meta['cap']:.0f} s are skipped.", "",
            "| E | τ | K | LP vars / rows | B | game fwd | game fwd+bwd | qp fwd | qp fwd+bwd "
            "| cvxpylayers fwd | cvxpylayers fwd+bwd | speed-up fwd+bwd (cvxpylayers / game) "
