@@ -5,8 +5,13 @@ value's gradient w.r.t. the sets' lifts), per backend on the *identical* game �
 
 - ``game``: row generation on nature's LP (``tbro_domains.navigation.game_solver``), the default;
 - ``qp``: the robust-counterpart builder's LP through ``tbro.RobustLayer`` (HiGHS + KKT adjoint);
-- ``cvxpylayers``: the same LP through cvxpylayers (the reference), skipped where its estimated
-  time for a cell (the batch-1 time × the batch size) exceeds ``--cap`` seconds, and said so.
+- ``cvxpylayers``: the same LP through cvxpylayers (the reference).
+
+``qp`` and ``cvxpylayers`` cells whose estimated time (the batch-1 time × the batch size) exceeds
+``--cap`` seconds are skipped, and cvxpylayers is not tried on LPs of more than
+:data:`CVXPYLAYERS_MAX_VARS` variables (its dense adjoint is cubic in the size); the table says so.
+Rows are saved after every (E, τ) (``<out>.partial.json``) and a rerun resumes from them when the
+planner code (``tbro.provenance.code_hash``) is the same.
 
 Instances (seeded): 2 targets, each set ``{m ∈ Δ^V : g(x, m) ≤ g(x, m0) + 0.01}`` around a random
 belief m0 (softmax of 2·N(0, 1) over the cells within τ moves, plus 1 % outside), with g a random
@@ -95,6 +100,11 @@ def timed(fn, repeats: int = 3, budget: float = 2.0) -> float:
     return best
 
 
+#: cvxpylayers differentiates with a dense adjoint (O(n³) in the LP size): measured 18 s for one
+#: forward+backward at (10, 6) with 1,649 variables, so larger LPs are not even tried once
+CVXPYLAYERS_MAX_VARS = 3000
+
+
 def run_config(E: int, tau: int, batches: list[int], cap: float, log) -> list[dict]:
     lib = PathLibrary(E, tau)
     inst = Instances(lib)
@@ -120,7 +130,13 @@ def run_config(E: int, tau: int, batches: list[int], cap: float, log) -> list[di
                    "lp_vars": qp_canon.n, "lp_rows": qp_canon.m,
                    "build_s": round(build_s[backend], 3)}
             est = single.get(backend, 0.0) * B
-            if backend == "cvxpylayers" and est > cap:
+            if backend == "cvxpylayers" and qp_canon.n > CVXPYLAYERS_MAX_VARS:
+                row.update(skipped=f"LP of {qp_canon.n} variables > {CVXPYLAYERS_MAX_VARS} "
+                                   "(dense adjoint)")
+                rows.append(row)
+                log(f"  {E}x{tau} B={B} {backend}: skipped ({row['skipped']})")
+                continue
+            if backend != "game" and est > cap:
                 row.update(skipped=f"estimated {est:.0f} s > cap {cap:.0f} s")
                 rows.append(row)
                 log(f"  {E}x{tau} B={B} {backend}: skipped ({row['skipped']})")
@@ -266,10 +282,26 @@ def main(argv: list[str] | None = None) -> int:
     def log(msg: str) -> None:
         print(msg, flush=True)
 
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    partial = out.with_suffix(".partial.json")
+    code = tbro.provenance.code_hash()
+    done: dict[str, list[dict]] = {}
+    if partial.exists():
+        saved = json.loads(partial.read_text())
+        if saved.get("code_hash") == code and saved.get("batches") == batches \
+                and saved.get("cap") == args.cap:
+            done = saved["configs"]
+            log(f"resuming: {sorted(done)} already measured with this code")
     rows: list[dict] = []
     for E, tau in configs:
-        log(f"(E, τ) = ({E}, {tau})")
-        rows += run_config(E, tau, batches, args.cap, log)
+        key = f"{E}x{tau}"
+        if key not in done:
+            log(f"(E, τ) = ({E}, {tau})")
+            done[key] = run_config(E, tau, batches, args.cap, log)
+            tbro.io.atomic_write_text(partial, json.dumps(
+                {"code_hash": code, "batches": batches, "cap": args.cap, "configs": done}))
+        rows += done[key]
     ppo_s, ppo_rows = None, []
     if not args.quick:
         ppo_s = ppo_update_seconds(args.ppo_updates)
@@ -280,10 +312,8 @@ def main(argv: list[str] | None = None) -> int:
                 log(f"  planning {ppo_rows[-1]}")
     meta = {"machine": f"{os.cpu_count()} cores, {platform.machine()}",
             "torch": torch.__version__, "commit": tbro.provenance.git_commit(),
-            "cap": args.cap, "python": sys.version.split()[0],
+            "cap": args.cap, "python": sys.version.split()[0], "code_hash": code,
             "load_avg_1min": round(os.getloadavg()[0], 2)}
-    out = Path(args.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
     payload = {"meta": meta, "rows": rows, "ppo_update_s": ppo_s, "planning_per_update": ppo_rows}
     tbro.io.atomic_write_text(out.with_suffix(".json"), json.dumps(payload, indent=1))
     tbro.io.atomic_write_text(out.with_suffix(".md"), markdown(rows, ppo_s, ppo_rows, meta))
