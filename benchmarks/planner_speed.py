@@ -223,12 +223,19 @@ def planning_per_update(E: int, tau: int, steps: int, envs: int, warm: bool) -> 
             "mean_rounds": round(float(np.mean(rounds)), 2)}
 
 
+def fmt(v: float | None) -> str:
+    return "–" if v is None else f"{v:.1f}"
+
+
 def markdown(rows: list[dict], ppo_s: float | None, ppo_rows: list[dict], meta: dict) -> str:
     out = ["# Search-planner speed (fast solver vs the builder's LP)", "",
            f"{meta['machine']}; torch {meta['torch']}, 1 thread; commit {meta['commit']}. "
            f"Times are the best of up to 3 calls per cell (fewer past 2 s) after a warm-up; ms "
-           f"per instance. "
-           f"cvxpylayers cells whose estimated time exceeds {meta['cap']:.0f} s are skipped.", "",
+           f"per instance; load average {meta['load_avg_1min']} at the end (the machine was shared). "
+           f"qp / cvxpylayers cells whose estimated time exceeds {meta['cap']:.0f} s are skipped, "
+           f"and cvxpylayers is not tried on LPs of more than {CVXPYLAYERS_MAX_VARS} variables "
+           f"(dense adjoint). LP vars / rows: the builder's LP (the one qp and cvxpylayers solve); "
+           f"rounds, generated rows and active paths (λ > 1e-9): the game solver's means.", "",
            "| E | τ | K | LP vars / rows | B | game fwd | game fwd+bwd | qp fwd | qp fwd+bwd "
            "| cvxpylayers fwd | cvxpylayers fwd+bwd | speed-up fwd+bwd (cvxpylayers / game) "
            "| rounds | gen. rows | active paths |",
@@ -248,8 +255,8 @@ def markdown(rows: list[dict], ppo_s: float | None, ppo_rows: list[dict], meta: 
                    f"| {cell(g, 'fwd_ms_per_instance')} | {cell(g, 'fwd_bwd_ms_per_instance')} "
                    f"| {cell(q, 'fwd_ms_per_instance')} | {cell(q, 'fwd_bwd_ms_per_instance')} "
                    f"| {cell(c, 'fwd_ms_per_instance')} | {cell(c, 'fwd_bwd_ms_per_instance')} "
-                   f"| {ratio} | {g.get('rounds', '–')} | {g.get('generated_rows', '–')} "
-                   f"| {g.get('active_paths', '–')} |")
+                   f"| {ratio} | {fmt(g.get('rounds'))} | {fmt(g.get('generated_rows'))} "
+                   f"| {fmt(g.get('active_paths'))} |")
     if ppo_rows:
         out += ["", "## Planning inside PPO (one update = 128 steps × 8 envs)", "",
                 f"One PPO update (OracleEgoMap, default config, measured in this run): "
@@ -272,7 +279,16 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--ppo-updates", type=int, default=2)
     ap.add_argument("--quick", action="store_true", help="small grid, no PPO timing (a smoke run)")
     ap.add_argument("--out", default=str(RESULTS / "planner_speed"))
+    ap.add_argument("--report-only", action="store_true",
+                    help="rewrite the markdown table from the JSON and exit")
     args = ap.parse_args(argv)
+    if args.report_only:
+        saved = json.loads(Path(args.out).with_suffix(".json").read_text())
+        text = markdown(saved["rows"], saved["ppo_update_s"], saved["planning_per_update"],
+                        saved["meta"])
+        tbro.io.atomic_write_text(Path(args.out).with_suffix(".md"), text)
+        print(text)
+        return 0
     torch.set_num_threads(1)
     batches = [int(b) for b in args.batches.split(",")]
     configs = [tuple(int(v) for v in c.split("x")) for c in args.configs.split(",")]
@@ -317,6 +333,8 @@ def main(argv: list[str] | None = None) -> int:
     payload = {"meta": meta, "rows": rows, "ppo_update_s": ppo_s, "planning_per_update": ppo_rows}
     tbro.io.atomic_write_text(out.with_suffix(".json"), json.dumps(payload, indent=1))
     tbro.io.atomic_write_text(out.with_suffix(".md"), markdown(rows, ppo_s, ppo_rows, meta))
+    if set(done) >= {f"{E}x{tau}" for E, tau in configs}:
+        partial.unlink(missing_ok=True)  # complete: the JSON above holds every row
     print(markdown(rows, ppo_s, ppo_rows, meta))
     return 0
 
