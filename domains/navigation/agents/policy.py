@@ -27,9 +27,19 @@ AGENTS: dict[str, tuple[str, bool, bool]] = {
 N_DIRECTION_BINS = 12
 
 
+#: index of the FOUND action (MultiON's action 0, also in the toy env)
+FOUND_ACTION = 0
+
+
 @dataclass(frozen=True)
 class PolicyConfig:
-    """Network sizes (MultiON uses 512/768 hidden and 256x256 images; these fit 2 CPU cores)."""
+    """Network sizes (MultiON uses 512/768 hidden and 256x256 images; these fit 2 CPU cores).
+
+    ``found_logit_bias`` is the initial actor bias of FOUND. With the small actor init every
+    logit starts near 0, so a bias of 0 would press FOUND (which ends the episode unless a goal
+    is in reach) 25 % of the time and spend the first tens of thousands of frames unlearning
+    it; -3 starts it at about 1.6 % (e^-3 / (e^-3 + 3)).
+    """
 
     hidden: int = 128
     visual_dim: int = 128
@@ -37,12 +47,16 @@ class PolicyConfig:
     goal_dim: int = 32
     action_dim: int = 16
     distance_bins: int = 35
+    found_logit_bias: float = -3.0
 
     def __post_init__(self) -> None:
         for key in ("hidden", "visual_dim", "map_dim", "goal_dim", "action_dim", "distance_bins"):
             value = getattr(self, key)
             if not isinstance(value, int) or value < 1:
                 raise ValueError(f"PolicyConfig.{key} must be a positive int, got {value!r}")
+        bias = self.found_logit_bias
+        if isinstance(bias, bool) or not isinstance(bias, int | float) or not np.isfinite(bias):
+            raise ValueError(f"PolicyConfig.found_logit_bias must be a finite number, got {bias!r}")
 
 
 def agent_spec(agent: str) -> tuple[str, bool, bool]:
@@ -121,7 +135,8 @@ class NavPolicy(nn.Module):
         self._init_weights()
 
     def _init_weights(self) -> None:
-        """Orthogonal GRU weights and a small actor init, as in habitat's RNNStateEncoder / PPO."""
+        """Orthogonal GRU weights and a small actor init, as in habitat's RNNStateEncoder / PPO,
+        plus the FOUND bias of ``PolicyConfig.found_logit_bias``."""
         for name, p in self.gru.named_parameters():
             if "weight" in name:
                 nn.init.orthogonal_(p)
@@ -129,6 +144,8 @@ class NavPolicy(nn.Module):
                 nn.init.zeros_(p)
         nn.init.orthogonal_(self.actor.weight, gain=0.01)
         nn.init.zeros_(self.actor.bias)
+        with torch.no_grad():
+            self.actor.bias[FOUND_ACTION] = float(self.cfg.found_logit_bias)
         nn.init.orthogonal_(self.critic.weight)
         nn.init.zeros_(self.critic.bias)
 

@@ -15,7 +15,9 @@ from tbro_domains.navigation.agents import (
     evaluate_policy,
     rollout_frames,
 )
+from tbro_domains.navigation.agents.policy import FOUND_ACTION, obs_to_tensors
 from tbro_domains.navigation.agents.toy_env import ToyNavEnv
+from tbro_domains.navigation.train import build_policy, make_env_factory
 
 torch.set_num_threads(1)
 
@@ -65,6 +67,41 @@ def test_map_input_matters_only_for_map_agents() -> None:
         assert torch.allclose(v1, v2) == (agent == "nomap")
 
 
+@pytest.mark.parametrize("agent", sorted(AGENTS))
+def test_fresh_policy_rarely_presses_found_on_real_observations(agent: str) -> None:
+    # FOUND ends the episode unless a goal is in reach: a uniform initial policy (25 %) wastes
+    # the first rollouts; the FOUND bias starts it near e^-3 / (e^-3 + 3) = 1.6 %.
+    make = make_env_factory(
+        agent, "smon", m=2, k=3, split="train", max_steps=20, crop_size=7,
+        env_kwargs={"size": 9, "n_train_layouts": 2},
+    )
+    pol = build_policy(agent, make, SMALL, seed=0)
+    assert float(pol.actor.bias[FOUND_ACTION]) == pytest.approx(-3.0)
+    env = make()
+    rng = np.random.default_rng(0)
+    steps = []  # (T = 6, B = 3): three episodes, the reset observation and five random moves
+    for seed in range(3):
+        obs, _ = env.reset(seed=seed)
+        episode = [obs]
+        for _ in range(5):
+            obs, *_ = env.step(int(rng.integers(1, 4)))
+            episode.append(obs)
+        steps.append(episode)
+    env.close()
+    seq = {k: np.stack([[ep[t][k] for ep in steps] for t in range(6)]) for k in pol.obs_keys}
+    with torch.no_grad():
+        logits, _, _, _ = pol.forward_seq(obs_to_tensors(seq), pol.initial_state(3), torch.ones(6, 3))
+    p_found = torch.softmax(logits, -1)[..., FOUND_ACTION]
+    assert float(p_found.max()) < 0.1, p_found
+    # without the bias the same network is near-uniform over the 4 actions
+    no_bias = NavPolicy(env.observation_space, 4, agent, PolicyConfig(
+        hidden=16, visual_dim=16, map_dim=16, goal_dim=4, action_dim=4, found_logit_bias=0.0))
+    with torch.no_grad():
+        logits0, _, _, _ = no_bias.forward_seq(obs_to_tensors(seq), no_bias.initial_state(3),
+                                               torch.ones(6, 3))
+    assert float(torch.softmax(logits0, -1)[..., FOUND_ACTION].min()) > 0.2
+
+
 def test_unknown_agent_and_missing_key_raise() -> None:
     with pytest.raises(ValueError, match="agent"):
         agent_spec("oracle")
@@ -72,6 +109,8 @@ def test_unknown_agent_and_missing_key_raise() -> None:
     NavPolicy(sp, 4, "nomap", SMALL)
     with pytest.raises(ValueError, match="'map'"):
         NavPolicy(sp, 4, "oraclemap", SMALL)
+    with pytest.raises(ValueError, match="found_logit_bias"):
+        PolicyConfig(found_logit_bias=float("nan"))
 
 
 def test_evaluation_runs_exact_quota_and_is_reproducible() -> None:
