@@ -44,7 +44,7 @@ class PPOConfig:
     lr: float = 2.5e-4
     adam_eps: float = 1e-5
     max_grad_norm: float = 0.5
-    clip_value_loss: bool = True
+    value_clip: float | None = None
     normalize_advantage: bool = True
     linear_decay: bool = True
     aux_seen_coef: float = 0.25
@@ -71,6 +71,9 @@ class PPOConfig:
             v = getattr(self, key)
             if not (np.isfinite(v) and v > 0):
                 raise ValueError(f"PPOConfig.{key} must be finite and > 0, got {v!r}")
+        vc = self.value_clip
+        if vc is not None and (isinstance(vc, bool) or not (np.isfinite(vc) and vc > 0)):
+            raise ValueError(f"PPOConfig.value_clip must be None or finite and > 0, got {vc!r}")
         for key in (
             "entropy_coef",
             "value_coef",
@@ -281,7 +284,10 @@ class PPOTrainer:
     def losses(
         self, mb: dict[str, Any], clip: float, adv_mean: float, adv_std: float
     ) -> dict[str, Tensor]:
-        """PPO (clipped surrogate, clipped value, entropy) and auxiliary losses on one minibatch."""
+        """PPO (clipped surrogate, value, entropy) and auxiliary losses on one minibatch.
+
+        ``clip`` (the current, possibly decayed policy clip) only clips the probability ratio; the
+        value loss is plain MSE, or clipped at the fixed ``cfg.value_clip`` (in return units)."""
         cfg, pol = self.cfg, self.policy
         logits, values, feats, _ = pol.forward_seq(mb["obs"], mb["h0"], mb["masks"])
         logp_all = torch.log_softmax(logits, -1)
@@ -294,8 +300,9 @@ class PPOTrainer:
         surr = torch.min(ratio * adv, ratio.clamp(1 - clip, 1 + clip) * adv)
         policy_loss = -surr.mean()
         ret = mb["returns"]
-        if cfg.clip_value_loss:
-            v_clip = mb["values"] + (values - mb["values"]).clamp(-clip, clip)
+        if cfg.value_clip is not None:
+            dv = (values - mb["values"]).clamp(-cfg.value_clip, cfg.value_clip)
+            v_clip = mb["values"] + dv
             value_loss = 0.5 * torch.max((values - ret) ** 2, (v_clip - ret) ** 2).mean()
         else:
             value_loss = 0.5 * ((values - ret) ** 2).mean()

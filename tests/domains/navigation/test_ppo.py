@@ -250,6 +250,41 @@ def test_checkpoint_with_other_config_is_rejected() -> None:
     other.close()
 
 
+def test_critic_loss_does_not_depend_on_the_policy_clip() -> None:
+    # The policy clip decays with the lr (to 1e-3 at the end); it used to clip the value loss
+    # too, which froze the critic on returns of 10-45. Shift the critic (and the actor) so V
+    # (and the ratio) move away from the stored values, then compare two policy clips.
+    def batch_and_trainer(value_clip: float | None) -> tuple[PPOTrainer, dict]:
+        cfg = PPOConfig(num_envs=2, rollout_len=12, num_minibatches=1, value_clip=value_clip)
+        tr = PPOTrainer(toy, make_policy(seed=2), cfg, seed=0, total_updates=1)
+        tr._begin_chunk(0)
+        tr.collect()
+        with torch.no_grad():
+            tr.policy.critic.bias += 1.0
+            tr.policy.actor.bias[1] += 0.5
+        return tr, next(tr.storage.minibatches(1))
+
+    tr, mb = batch_and_trainer(None)
+    wide, narrow = tr.losses(mb, 0.2, 0.0, 1.0), tr.losses(mb, 1e-3, 0.0, 1.0)
+    assert float(wide["value_loss"]) == float(narrow["value_loss"])
+    assert float(wide["policy_loss"]) != float(narrow["policy_loss"])  # the clip does act
+    with torch.no_grad():
+        _, values, _, _ = tr.policy.forward_seq(mb["obs"], mb["h0"], mb["masks"])
+    mse = 0.5 * ((values - mb["returns"]) ** 2).mean()
+    assert float(wide["value_loss"]) == pytest.approx(float(mse), rel=1e-6)
+    tr.close()
+    # the optional value clip is its own fixed width, still independent of the policy clip
+    tr, mb = batch_and_trainer(0.5)
+    mb = {**mb, "returns": values + 0.1}  # V moved 1.0 towards the returns: the clip bites
+    a, b = tr.losses(mb, 0.2, 0.0, 1.0), tr.losses(mb, 1e-3, 0.0, 1.0)
+    assert float(a["value_loss"]) == float(b["value_loss"])
+    v_clip = mb["values"] + (values - mb["values"]).clamp(-0.5, 0.5)
+    want = 0.5 * torch.max((values - mb["returns"]) ** 2, (v_clip - mb["returns"]) ** 2).mean()
+    assert float(a["value_loss"]) == pytest.approx(float(want), rel=1e-6)
+    assert float(a["value_loss"]) > 0.5 * 0.1**2 + 1e-3  # above the unclipped loss
+    tr.close()
+
+
 def test_aux_heads_get_gradients_only_in_aux_agent() -> None:
     cfg = PPOConfig(num_envs=2, rollout_len=8, num_minibatches=1)
     for agent in ("nomap", "oraclemap", "oracleegomap", "oracleegomap_aux"):
@@ -291,6 +326,8 @@ def test_bad_config_errors_name_the_key() -> None:
         PPOConfig(gae_lambda=1.5)
     with pytest.raises(ValueError, match="lr"):
         PPOConfig(lr=float("nan"))
+    with pytest.raises(ValueError, match="value_clip"):
+        PPOConfig(value_clip=0.0)
     with pytest.raises(ValueError, match="hidden"):
         PolicyConfig(hidden=0)
     with pytest.raises(TypeError, match="bogus"):
