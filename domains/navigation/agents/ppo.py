@@ -7,6 +7,11 @@ running at a chunk boundary are truncated, after being bootstrapped with V(s_T) 
 rollout, which is the standard truncation treatment). A checkpoint written at a chunk boundary
 therefore holds everything the future depends on (network, optimizer, counters, logged rows), so
 resuming from it gives exactly the same parameters as an uninterrupted run.
+
+The episodes cut that way (and those still running when training ends) are not hidden: the log
+row of a chunk's last update counts them in ``episodes_cut`` and reports their metrics so far as
+``cut_*`` (``cut_return``, ``cut_progress``, ``cut_steps``, ...), next to the ``ep_*`` means of
+the episodes that ended by themselves (terminated or at the env's step limit).
 """
 
 from __future__ import annotations
@@ -227,6 +232,7 @@ class PPOTrainer:
         self._h = self.policy.initial_state(N)
         self._masks = torch.zeros(N)
         self._ep_return = np.zeros(N)
+        self._ep_steps = np.zeros(N, dtype=np.int64)
         self._chunk_started = chunk
 
     def _progress(self) -> float:
@@ -255,6 +261,7 @@ class PPOTrainer:
             rewards = torch.as_tensor(np.asarray(rew, dtype=np.float32))
             done = np.logical_or(term, trunc)
             self._ep_return += np.asarray(rew, dtype=np.float64)
+            self._ep_steps += 1
             boot = np.nonzero(np.logical_and(trunc, np.logical_not(term)))[0]
             if len(boot):
                 # bootstrap a step-limit truncation with the value of the true final observation
@@ -271,6 +278,7 @@ class PPOTrainer:
                 ep["terminated"] = float(term[i])
                 episodes.append(ep)
                 self._ep_return[i] = 0.0
+                self._ep_steps[i] = 0
             self._obs = obs_to_tensors(obs)
             self._labels = privileged_labels(infos, N)
             self._h = h_new
@@ -279,6 +287,21 @@ class PPOTrainer:
         st.last_value.copy_(last_v)
         st.compute_returns(cfg.gamma, cfg.gae_lambda)
         return episodes
+
+    def running_episodes(self) -> list[dict[str, float]]:
+        """Metrics so far of the episodes in progress (at least one step taken): the episodes a
+        chunk reset (or the end of training) cuts. Env metrics come from the unwrapped env's
+        ``current_episode_metrics()`` where it has one; ``return`` and ``steps`` always."""
+        out: list[dict[str, float]] = []
+        for i, env in enumerate(self.envs.envs):
+            if self._ep_steps[i] == 0:
+                continue
+            so_far = getattr(env.unwrapped, "current_episode_metrics", None)
+            ep = {k: float(v) for k, v in so_far().items()} if so_far is not None else {}
+            ep["return"] = float(self._ep_return[i])
+            ep["steps"] = float(self._ep_steps[i])
+            out.append(ep)
+        return out
 
     # ---------------------------------------------------------------- update
     def losses(
@@ -382,7 +405,8 @@ class PPOTrainer:
 
     # ----------------------------------------------------------------- train
     def train_update(self) -> dict[str, float]:
-        """One collect + update (a new chunk starts at a boundary); returns the log row."""
+        """One collect + update (a new chunk starts at a boundary); returns the log row, with the
+        episodes cut at the end of the chunk (``episodes_cut``, ``cut_*``) on its last update."""
         chunk = self.update_idx // self.cfg.chunk_updates
         if self._chunk_started != chunk:
             self._begin_chunk(chunk)
@@ -400,6 +424,10 @@ class PPOTrainer:
         for k in keys:
             vals = [ep[k] for ep in episodes if k in ep]
             row[f"ep_{k}"] = float(np.mean(vals)) if vals else float("nan")
+        cut = self.running_episodes() if self.at_checkpoint() else []
+        row["episodes_cut"] = len(cut)
+        for k in sorted({k for ep in cut for k in ep}):
+            row[f"cut_{k}"] = float(np.mean([ep[k] for ep in cut if k in ep]))
         row.update(stats)
         row["fps"] = self.cfg.frames_per_update / dt
         self.rows.append(row)

@@ -82,6 +82,7 @@ class ToyNavEnv(gym.Env):
         self.prev = 4
         self.t = 0
         self.path = 0
+        self.found = False
         self.start_dist = abs(self.g - self.x)
         return self._obs(), self._info()
 
@@ -109,21 +110,26 @@ class ToyNavEnv(gym.Env):
         self.t += 1
         self.prev = a
         truncated = not terminated and self.t >= self.max_steps
+        self.found = found
         info = self._info()
         if terminated or truncated:
-            s = float(found)
-            g = float(self.start_dist)
-            eff = g / max(g, float(self.path)) if g > 0 else 1.0
-            info["episode_metrics"] = {
-                "success": s,
-                "progress": s,
-                "spl": s * eff,
-                "ppl": s * eff,
-                "length": float(self.path),
-                "goals_found": s,
-                "steps": float(self.t),
-            }
+            info["episode_metrics"] = self.current_episode_metrics()
         return self._obs(), reward, terminated, truncated, info
+
+    def current_episode_metrics(self) -> dict[str, float]:
+        """The episode's metrics so far (final once it has ended), as MultiONEnv's."""
+        s = float(self.found)
+        g = float(self.start_dist)
+        eff = g / max(g, float(self.path)) if g > 0 else 1.0
+        return {
+            "success": s,
+            "progress": s,
+            "spl": s * eff,
+            "ppl": s * eff,
+            "length": float(self.path),
+            "goals_found": s,
+            "steps": float(self.t),
+        }
 
     def render(self) -> np.ndarray:
         img = np.full((8, 8 * self.length, 3), 40, np.uint8)

@@ -517,6 +517,10 @@ class MultiONEnv(MiniGridEnv):
             self._path_at_find, self._path_length, self.step_count,
         )
 
+    def current_episode_metrics(self) -> dict[str, float]:
+        """MultiON's metrics of the episode so far (what it scores if cut now)."""
+        return episode_metrics(self.episode_record())
+
     # ------------------------------------------------------------------ dynamics
     def step(self, action: int) -> tuple[dict[str, Any], float, bool, bool, dict[str, Any]]:
         a = int(action)

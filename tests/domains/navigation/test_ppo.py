@@ -143,6 +143,30 @@ def test_truncation_is_bootstrapped_and_cuts_gae() -> None:
     tr.close()
 
 
+def test_episodes_cut_by_the_chunk_reset_are_counted_in_the_log() -> None:
+    # Each chunk starts with a reset of every env: the episodes still running are cut. They
+    # must show up in the log row of the chunk's last update, not silently disappear.
+    N, T, chunk = 3, 8, 2
+    cfg = PPOConfig(num_envs=N, rollout_len=T, num_minibatches=1, chunk_updates=chunk)
+    tr = PPOTrainer(lambda: toy(max_steps=6), make_policy(seed=1), cfg, seed=4, total_updates=4)
+    rows = []
+    for _ in range(4):
+        rows.append(tr.train_update())
+        if tr.at_checkpoint():
+            # envs whose last step ended an episode hold a fresh one with no step yet: not cut
+            assert rows[-1]["episodes_cut"] == N - int(tr.storage.dones[-1].sum())
+    tr.close()
+    assert [r["episodes_cut"] > 0 for r in rows] == [False, True, False, True]
+    for first in range(0, 4, chunk):
+        part = rows[first : first + chunk]
+        # every env step of the chunk belongs to a finished or to a cut episode
+        steps = sum(r["episodes"] * r.get("ep_steps", 0.0) for r in part)
+        steps += part[-1]["episodes_cut"] * part[-1]["cut_steps"]
+        assert steps == pytest.approx(N * T * chunk)
+        assert sum(r["episodes"] for r in part) > 0  # both kinds occur in this run
+        assert {"cut_return", "cut_success", "cut_progress"} <= set(part[-1])
+
+
 def test_minibatches_are_whole_sequences_partitioning_envs() -> None:
     space = toy().observation_space
     T, N = 5, 6

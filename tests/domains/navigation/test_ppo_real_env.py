@@ -72,6 +72,9 @@ def test_real_env_training_is_deterministic_per_seed() -> None:
     a, b = trainer("nomap", "smon", T=16), trainer("nomap", "smon", T=16)
     ra, rb = a.train_update(), b.train_update()
     assert ra["policy_loss"] == rb["policy_loss"] and ra["value_loss"] == rb["value_loss"]
+    # the episodes still running at the end of training are logged with MultiON's metrics
+    assert ra["episodes_cut"] >= 1 and 0.0 <= ra["cut_progress"] <= 1.0
+    assert ra["cut_steps"] <= 16
     assert all(
         torch.equal(p, q) for p, q in zip(a.policy.parameters(), b.policy.parameters(), strict=True)
     )
