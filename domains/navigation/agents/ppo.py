@@ -1,4 +1,4 @@
-"""PPO with a GRU core on vectorised MultiON environments (MultiON's settings scaled for CPU).
+"""PPO with a GRU core on vectorised MultiON environments (the settings used: ``PPOConfig``).
 
 Reproducibility and resume: training is cut into *chunks* of ``chunk_updates`` PPO updates. Each
 chunk starts from a fixed state derived only from ``(seed, chunk index)``: the envs are reset with
@@ -35,7 +35,20 @@ EnvFactory = Callable[[], gym.Env]
 
 @dataclass(frozen=True)
 class PPOConfig:
-    """PPO hyper-parameters (MultiON: 18 envs, T 128, 2 epochs, 4 minibatches, hidden 512/768)."""
+    """PPO hyper-parameters; the defaults are the ones used (``NavigationConfig`` and the
+    benchmarks override only num_envs, rollout_len, epochs, num_minibatches, lr, linear_decay and
+    chunk_updates, and say so).
+
+    Used: 8 envs x T 128 steps, 4 epochs x 2 minibatches of whole sequences, clip 0.2, gamma
+    0.99, GAE lambda 0.95, entropy 0.01, value coefficient 0.5, Adam lr 2.5e-4 (eps 1e-5),
+    max grad norm 0.5, normalised advantages, unclipped value loss (``value_clip=None``), aux
+    coefficients 0.25 each (Marza et al.), chunks of 10 updates. ``linear_decay`` decays the lr
+    and the policy clip linearly to 0 (the clip floored at 1e-3); the value clip never decays.
+
+    MultiON's ``ppo_multinav.yaml`` differs in: 18 envs, 2 epochs x 4 minibatches, max grad norm
+    0.2, no advantage normalisation, and a value loss clipped at the (decaying) policy clip,
+    which on its unnormalised returns (10-45 here) freezes the critic as the clip shrinks.
+    """
 
     num_envs: int = 8
     rollout_len: int = 128
