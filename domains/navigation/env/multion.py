@@ -103,6 +103,9 @@ class MultiONEnv(MiniGridEnv):
 
     Reward: slack_reward (-0.01) + distance_reward_scale * (d_{t-1} - d_t) to the current /
     nearest unfound goal + found_reward (3) per correct FOUND - wrong_found_penalty (0).
+    MultiON's shaping is the geodesic progress in metres with 0.25 m forward steps, i.e. 0.25
+    per step towards the goal; one cell is one step here, so the default scale is 0.25 (at 1.0
+    the shaping was about 85 % of an oracle's return, outweighing the +3 per found).
     ``reset(options=...)`` can fix the layout, goals and start pose for scripted episodes.
     """
 
@@ -130,7 +133,7 @@ class MultiONEnv(MiniGridEnv):
         max_depth: float = 10.0,
         fog_fov: float | None = None,
         fog_radius: float = 7.0,
-        distance_reward_scale: float = 1.0,
+        distance_reward_scale: float = 0.25,
         slack_reward: float = -0.01,
         found_reward: float = 3.0,
         wrong_found_penalty: float = 0.0,

@@ -33,7 +33,8 @@ def test_perfect_route_success_spl_one_and_rewards():
     assert info["privileged"]["distance"] == 5.0
     steps = run(env, [FWD] * 4 + [FOUND])
     rewards = [s[1] for s in steps]
-    assert rewards[:4] == pytest.approx([-0.01 + 1.0] * 4)
+    # MultiON's 0.25 per step of progress (0.25 m steps); the default was 1.0 per cell
+    assert rewards[:4] == pytest.approx([-0.01 + 0.25] * 4)
     assert rewards[4] == pytest.approx(-0.01 + 3.0)
     obs, _, terminated, truncated, info = steps[-1]
     assert terminated and not truncated
@@ -93,7 +94,8 @@ def test_umon_any_order_shortest_route_and_nearest_goal_shaping():
     assert obs["goal"].tolist() == [1, 0, 0, 0]
     assert info["privileged"]["current_goal"] == 0 and info["privileged"]["distance"] == 4.0
     steps = run(env, [LEFT, LEFT, FWD, FWD, FWD, FOUND])
-    assert [s[1] for s in steps[2:5]] == pytest.approx([0.99] * 3)
+    # -0.01 + 0.25 per cell towards the goal (the shaping scale was 1.0 before: 0.99)
+    assert [s[1] for s in steps[2:5]] == pytest.approx([0.24] * 3)
     m = steps[-1][4]["episode_metrics"]
     assert m["success"] == 1.0 and m["length"] == 3.0
     rec = env.episode_record()
