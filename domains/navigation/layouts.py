@@ -10,14 +10,17 @@ on a room-generation scheme no training run has seen:
   one doorway per split, and optional pillars.
 
 Splits are disjoint by seed range *and* by content: val / test / test_family sets skip any layout
-whose wall map equals one of the training layouts (or an earlier split). Everything is
+whose wall map equals a layout of the whole training pool (``training_pool``: every layout a
+training split of any size can hold), or one of an earlier split's default set. Everything is
 deterministic per seed.
 """
 
 from __future__ import annotations
 
 import hashlib
+import itertools
 from collections import deque
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from functools import lru_cache
 
@@ -40,11 +43,45 @@ SPLIT_SEED_BASE: dict[str, int] = {
 }
 DEFAULT_SPLIT_SIZE: dict[str, int] = {"train": 20, "val": 50, "test": 50, "test_family": 50}
 MIN_SIZE = 9
+#: training seeds [0, TRAIN_POOL_SEEDS) make the training pool every train split draws from
+TRAIN_POOL_SEEDS = 1000
+
+
+def check_walls(walls: np.ndarray) -> None:
+    """Raise ValueError unless ``walls`` is a 2-D map of at least 3x3 cells with a solid wall
+    border and one 4-connected region of free cells (what the env's moves and BFS assume)."""
+    if walls.ndim != 2 or walls.shape[0] < 3 or walls.shape[1] < 3:
+        raise ValueError(f"Layout walls must be a 2-D map of at least 3x3 cells, got {walls.shape}")
+    border = np.ones(walls.shape, dtype=bool)
+    border[1:-1, 1:-1] = False
+    open_border = np.argwhere(border & ~walls)
+    if len(open_border):
+        cells = ", ".join(f"({x}, {y})" for y, x in open_border[:4].tolist())
+        raise ValueError(
+            f"Layout walls must have a solid wall border; {len(open_border)} border cell(s) are "
+            f"free, e.g. (x, y) = {cells}"
+        )
+    free = ~walls
+    if not free.any():
+        raise ValueError("Layout has no free cell")
+    cut_off = free & ~_reachable(free)
+    if cut_off.any():
+        ys, xs = np.nonzero(free)
+        uy, ux = np.argwhere(cut_off)[0].tolist()
+        raise ValueError(
+            f"Layout free cells must be 4-connected: cell (x, y) = ({ux}, {uy}) cannot be reached "
+            f"from ({int(xs[0])}, {int(ys[0])}) ({int(cut_off.sum())} of {int(free.sum())} free "
+            "cells are cut off)"
+        )
 
 
 @dataclass(frozen=True, eq=False)
 class Layout:
-    """A static house map. ``walls[y, x]`` is True for wall cells (row = y, column = x)."""
+    """A static house map. ``walls[y, x]`` is True for wall cells (row = y, column = x).
+
+    Construction validates the map (``check_walls``: solid border, connected free cells), so a
+    bad map fails here with a clear error instead of an IndexError or "goal unreachable" at reset.
+    """
 
     walls: np.ndarray
     family: str
@@ -53,6 +90,7 @@ class Layout:
 
     def __post_init__(self) -> None:
         walls = np.ascontiguousarray(self.walls, dtype=bool)
+        check_walls(walls)
         walls.setflags(write=False)
         object.__setattr__(self, "walls", walls)
         digest = hashlib.sha1(walls.tobytes() + str(walls.shape).encode()).hexdigest()
@@ -82,25 +120,28 @@ class Layout:
         return np.stack([xs, ys], axis=1).astype(np.int64)
 
 
-def is_connected(walls: np.ndarray) -> bool:
-    """True when all free cells form one 4-connected component (and there is at least one)."""
-    free = ~walls
+def _reachable(free: np.ndarray) -> np.ndarray:
+    """Boolean mask of the free cells 4-connected to the first free cell (row-major)."""
     ys, xs = np.nonzero(free)
-    if len(xs) == 0:
-        return False
     seen = np.zeros_like(free)
+    if len(xs) == 0:
+        return seen
     queue = deque([(int(ys[0]), int(xs[0]))])
     seen[ys[0], xs[0]] = True
-    count = 1
     h, w = free.shape
     while queue:
         y, x = queue.popleft()
         for ny, nx in ((y - 1, x), (y + 1, x), (y, x - 1), (y, x + 1)):
             if 0 <= ny < h and 0 <= nx < w and free[ny, nx] and not seen[ny, nx]:
                 seen[ny, nx] = True
-                count += 1
                 queue.append((ny, nx))
-    return count == len(xs)
+    return seen
+
+
+def is_connected(walls: np.ndarray) -> bool:
+    """True when all free cells form one 4-connected component (and there is at least one)."""
+    free = ~np.asarray(walls, dtype=bool)
+    return bool(free.any()) and bool((_reachable(free) == free).all())
 
 
 def _cuts(rng: np.random.Generator, lo: int, hi: int, n_rooms: int, min_room: int) -> list[int]:
@@ -236,55 +277,81 @@ def generate_layout(seed: int, family: str = "rooms", size: int = 17) -> Layout:
     rng = np.random.default_rng([int(seed), FAMILIES.index(family), int(size)])
     for _ in range(100):
         walls = _GENERATORS[family](rng, int(size))
-        if is_connected(walls):
+        try:  # Layout checks border and connectivity; a disconnected draw is redrawn
             return Layout(walls=walls, family=family, seed=int(seed))
+        except ValueError:
+            continue
     raise RuntimeError(f"could not generate a connected {family} layout for seed {seed}")
 
 
+def _distinct_layouts(family: str, size: int, seeds: range) -> Iterator[Layout]:
+    """The layouts of ``seeds`` in order, skipping wall maps already yielded."""
+    seen: set[str] = set()
+    for seed in seeds:
+        lay = generate_layout(seed, family, size)
+        if lay.digest not in seen:
+            seen.add(lay.digest)
+            yield lay
+
+
+@lru_cache(maxsize=16)
+def training_pool(size: int = 17) -> tuple[Layout, ...]:
+    """Every layout a training split can hold: the distinct "rooms" layouts of training seeds
+    [0, TRAIN_POOL_SEEDS), in seed order; a train split of n layouts is its first n. Small
+    houses have fewer distinct layouts (size 9: about 570)."""
+    seeds = range(SPLIT_SEED_BASE["train"], SPLIT_SEED_BASE["train"] + TRAIN_POOL_SEEDS)
+    return tuple(_distinct_layouts(SPLIT_FAMILY["train"], size, seeds))
+
+
 @lru_cache(maxsize=64)
-def layout_split(
-    split: str, n_layouts: int | None = None, size: int = 17, n_train: int | None = None
-) -> tuple[Layout, ...]:
+def layout_split(split: str, n_layouts: int | None = None, size: int = 17) -> tuple[Layout, ...]:
     """The layouts of one split.
 
     ``n_layouts`` defaults to DEFAULT_SPLIT_SIZE[split] (20 training layouts: the data-scarce
-    regime). Non-train splits drop any layout identical to one of the first ``n_train`` training
-    layouts (default: the training split's default size, or n_layouts for "train" itself) or to a
-    layout of an earlier split, so the splits are disjoint in content, not only in seed.
+    regime). "train" is the first ``n_layouts`` of ``training_pool(size)`` (at most its size).
+    The other splits skip any layout equal to one of the *whole* training pool, whatever the
+    training split's size, or to one of an earlier split's default set ("val" before "test"
+    before "test_family"), so they are disjoint in content, not only in seed.
     """
     if split not in SPLITS:
         raise ValueError(f"split must be one of {SPLITS}, got {split!r}")
     n = DEFAULT_SPLIT_SIZE[split] if n_layouts is None else n_layouts
-    if not isinstance(n, int | np.integer) or n < 1:
+    if isinstance(n, bool) or not isinstance(n, int | np.integer) or n < 1:
         raise ValueError(f"n_layouts must be a positive int, got {n_layouts!r}")
     if n > 1_000_000:
         raise ValueError(f"n_layouts must be <= 1e6, got {n}")
-    family = SPLIT_FAMILY[split]
+    if split == "train":
+        out = list(itertools.islice(
+            _distinct_layouts(SPLIT_FAMILY["train"], size, range(TRAIN_POOL_SEEDS)), n
+        ))
+        if len(out) < n:
+            raise ValueError(
+                f"n_layouts must be <= {len(training_pool(size))} for the train split at size "
+                f"{size} (the distinct layouts of the training pool), got {n}"
+            )
+        return tuple(out)
+    excluded = {lay.digest for lay in training_pool(size)}
+    for earlier in SPLITS[1 : SPLITS.index(split)]:
+        excluded |= {lay.digest for lay in layout_split(earlier, None, size)}
     base = SPLIT_SEED_BASE[split]
-    excluded: set[str] = set()
-    if split != "train":
-        n_tr = DEFAULT_SPLIT_SIZE["train"] if n_train is None else n_train
-        excluded |= {lay.digest for lay in layout_split("train", n_tr, size)}
-        for earlier in SPLITS[1 : SPLITS.index(split)]:
-            excluded |= {lay.digest for lay in layout_split(earlier, None, size, n_train)}
-    out: list[Layout] = []
-    seen: set[str] = set()
-    seed = base
-    while len(out) < n:
-        lay = generate_layout(seed, family, size)
-        seed += 1
-        if lay.digest in excluded or lay.digest in seen:
-            continue
-        seen.add(lay.digest)
-        out.append(lay)
-    return tuple(out)
+    tries = min(20 * n + 1000, 1_000_000)  # small houses can run out of new layouts
+    out = []
+    for lay in _distinct_layouts(SPLIT_FAMILY[split], size, range(base, base + tries)):
+        if lay.digest not in excluded:
+            out.append(lay)
+            if len(out) == n:
+                return tuple(out)
+    raise ValueError(
+        f"n_layouts={n} is too many for the {split} split at size {size}: only {len(out)} of "
+        f"{tries} seeds gave a layout outside the training pool and the earlier splits"
+    )
 
 
 def layout_from_strings(rows: list[str] | tuple[str, ...], seed: int = 0) -> Layout:
     """Build a layout from ASCII rows ('#' = wall, anything else = free); handy for tests."""
+    if len({len(row) for row in rows}) > 1:
+        raise ValueError("rows must all have the same length")
     walls = np.array([[ch == "#" for ch in row] for row in rows], dtype=bool)
     if walls.ndim != 2 or walls.shape[0] < 3 or walls.shape[1] < 3:
         raise ValueError("rows must describe a rectangle of at least 3x3 cells")
-    if not (walls[0].all() and walls[-1].all() and walls[:, 0].all() and walls[:, -1].all()):
-        raise ValueError("rows must have a solid '#' border")
     return Layout(walls=walls, family="custom", seed=seed)

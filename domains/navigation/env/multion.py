@@ -148,8 +148,9 @@ class MultiONEnv(MiniGridEnv):
         categories; agent "nomap" | "oraclemap" | "oracleegomap" (whether and how ``map`` is
         observed); split "train" | "val" | "test" | "test_family" picks the layout set
         (``layouts.layout_split``): train has n_layouts or else n_train_layouts (20) layouts, the
-        others n_layouts or 50 and exclude the first n_train_layouts training layouts; size is
-        the house side in cells; ``layouts`` overrides the split with explicit Layout objects.
+        others n_layouts or 50, none equal to any layout of the whole training pool
+        (``layouts.training_pool``; so n_train_layouts does not change them); size is the house
+        side in cells; ``layouts`` overrides the split with explicit Layout objects.
         success_radius R in cells under radius_metric; crop_size odd map side; n_distractors
         extra objects of non-goal categories; image_width / image_height / hfov / max_depth
         the camera; fog_fov (default hfov) / fog_radius the fog-of-war view cone;
@@ -202,7 +203,7 @@ class MultiONEnv(MiniGridEnv):
                 n_layouts = _require_int("n_layouts", n_layouts, 1)
             if split == "train" and n_layouts is None:
                 n_layouts = n_train_layouts
-            self.layouts = layout_split(split, n_layouts, size, n_train_layouts)
+            self.layouts = layout_split(split, n_layouts, size)
         else:
             self.layouts = tuple(layouts)
             if not self.layouts or not all(isinstance(lay, Layout) for lay in self.layouts):

@@ -3,13 +3,17 @@
 import numpy as np
 import pytest
 
+from tbro_domains.navigation.env import MultiONEnv
 from tbro_domains.navigation.layouts import (
     DEFAULT_SPLIT_SIZE,
+    SPLIT_SEED_BASE,
     SPLITS,
+    Layout,
     generate_layout,
     is_connected,
     layout_from_strings,
     layout_split,
+    training_pool,
 )
 
 
@@ -35,10 +39,32 @@ def test_layouts_are_connected_walled_houses(family, size):
         assert (~w).sum() >= size  # and a reasonable amount of floor
 
 
+def walls_of(rows):
+    return np.array([[ch == "#" for ch in row] for row in rows], dtype=bool)
+
+
 def test_connectivity_check_detects_split_rooms():
-    lay = layout_from_strings(["#####", "#.#.#", "#####"])
-    assert not is_connected(lay.walls)
-    assert is_connected(layout_from_strings(["#####", "#...#", "#####"]).walls)
+    # on raw wall arrays: a disconnected map can no longer be a Layout
+    assert not is_connected(walls_of(["#####", "#.#.#", "#####"]))
+    assert is_connected(walls_of(["#####", "#...#", "#####"]))
+    assert not is_connected(walls_of(["###", "###", "###"]))
+
+
+def test_layout_rejects_open_border_and_disconnected_free_cells():
+    with pytest.raises(ValueError, match=r"solid wall border.*\(4, 1\)"):
+        Layout(walls=walls_of(["#####", "#....", "#####"]), family="custom", seed=0)
+    with pytest.raises(ValueError, match=r"4-connected: cell \(x, y\) = \(3, 1\)"):
+        Layout(walls=walls_of(["#####", "#.#.#", "#####"]), family="custom", seed=0)
+    with pytest.raises(ValueError, match="4-connected"):  # a diagonal gap does not connect
+        layout_from_strings(["####", "#.##", "##.#", "####"])
+    with pytest.raises(ValueError, match="no free cell"):
+        layout_from_strings(["###", "###", "###"])
+    with pytest.raises(ValueError, match="3x3"):
+        Layout(walls=np.ones((2, 5), dtype=bool), family="custom", seed=0)
+    with pytest.raises(ValueError, match="same length"):
+        layout_from_strings(["#####", "#..#", "#####"])
+    ok = layout_from_strings(["#####", "#.#.#", "#...#", "#####"])  # connected through row 2
+    assert ok.free_cells().shape == (5, 2)
 
 
 def test_splits_are_disjoint_by_seed_and_content():
@@ -51,6 +77,31 @@ def test_splits_are_disjoint_by_seed_and_content():
         for b in SPLITS[i + 1 :]:
             assert not {x.digest for x in sets[a]} & {y.digest for y in sets[b]}, (a, b)
             assert not {x.seed for x in sets[a]} & {y.seed for y in sets[b]}, (a, b)
+
+
+def test_eval_splits_avoid_the_whole_training_pool_not_only_the_first_layouts():
+    # 9x9 houses have few distinct layouts, so val / test seeds often redraw a training one
+    pool = training_pool(9)
+    assert len({lay.digest for lay in pool}) == len(pool) > 100
+    pool_maps = {lay.walls.tobytes() for lay in pool}
+    for split in ("val", "test", "test_family"):
+        lays = layout_split(split, None, 9)
+        assert len(lays) == DEFAULT_SPLIT_SIZE[split]
+        assert not {lay.walls.tobytes() for lay in lays} & pool_maps, split
+    # the collision is real: raw val seeds hit training layouts beyond the first 20
+    first_20 = {lay.walls.tobytes() for lay in layout_split("train", 20, 9)}
+    raw = {generate_layout(SPLIT_SEED_BASE["val"] + i, "rooms", 9).walls.tobytes() for i in range(60)}
+    assert raw & (pool_maps - first_20)
+    # every train split is a prefix of the pool; it cannot outgrow it
+    assert [x.digest for x in layout_split("train", 50, 9)] == [x.digest for x in pool[:50]]
+    with pytest.raises(ValueError, match="n_layouts"):
+        layout_split("train", len(pool) + 1, 9)
+
+
+def test_eval_split_layouts_do_not_depend_on_the_training_split_size():
+    a = MultiONEnv(split="test", size=9, n_train_layouts=2, n_layouts=5)
+    b = MultiONEnv(split="test", size=9, n_train_layouts=300, n_layouts=5)
+    assert [lay.digest for lay in a.layouts] == [lay.digest for lay in b.layouts]
 
 
 def test_test_family_uses_a_generator_no_training_split_uses():
@@ -77,3 +128,5 @@ def test_invalid_arguments_raise():
         layout_split("train", 0)
     with pytest.raises(ValueError, match="border"):
         layout_from_strings(["#####", "#....", "#####"])
+    with pytest.raises(ValueError, match="n_layouts"):
+        layout_split("val", True)
