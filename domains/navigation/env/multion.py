@@ -79,7 +79,7 @@ class MultiONEnv(MiniGridEnv):
     Actions: 0 FOUND, 1 forward (into a wall: no-op; objects are walk-through), 2 turn left,
     3 turn right (90 degrees). FOUND succeeds when the current goal (S-MON) / any unfound goal
     (U-MON) is within ``success_radius`` (geodesic BFS cells or Euclidean); a wrong FOUND ends
-    the episode; ``max_steps`` truncates it.
+    the episode; ``max_steps`` truncates it. ``step()`` after the end raises until ``reset()``.
 
     Observation (``spaces.Dict``):
 
@@ -245,6 +245,7 @@ class MultiONEnv(MiniGridEnv):
         self.reward_range = (-math.inf, math.inf)
         self._reset_options: dict[str, Any] = {}
         self._geo: LayoutGeometry | None = None
+        self._episode_over = False
 
     # ------------------------------------------------------------------ episode generation
     def reset(
@@ -363,6 +364,7 @@ class MultiONEnv(MiniGridEnv):
         self._explored = np.zeros(n_px, dtype=bool)
 
         # Episode bookkeeping.
+        self._episode_over = False
         self._found = np.zeros(m, dtype=bool)
         self._found_order: list[int] = []
         self._path_at_find: list[int] = []
@@ -532,6 +534,10 @@ class MultiONEnv(MiniGridEnv):
             raise ValueError(f"action must be in {{0, 1, 2, 3}}, got {action!r}")
         if self._geo is None:
             raise RuntimeError("call reset() before step()")
+        if self._episode_over:
+            raise RuntimeError(
+                "step() called after the episode ended (terminated or truncated); call reset()"
+            )
         self.step_count += 1
         reward = self.slack_reward
         terminated = False
@@ -567,6 +573,7 @@ class MultiONEnv(MiniGridEnv):
                 terminated = True
         self._target, self._ref_distance = target, dist
         truncated = (not terminated) and self.step_count >= self.max_steps
+        self._episode_over = terminated or truncated
         self._prev_action = a
         if a != FOUND:
             self._reveal()

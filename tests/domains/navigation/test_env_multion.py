@@ -75,6 +75,27 @@ def test_wrong_found_ends_episode_with_progress_and_ppl():
         env.step(4)
 
 
+def test_step_after_the_episode_ended_raises_until_reset():
+    env = corridor_env(max_steps=2)
+    opts = {"goal_cells": [(6, 1)], "agent_pos": (1, 1), "agent_dir": EAST}
+    env.reset(seed=0, options=opts)
+    _, _, terminated, _, _ = env.step(FOUND)  # wrong FOUND: terminated
+    assert terminated
+    with pytest.raises(RuntimeError, match="after the episode ended"):
+        env.step(FWD)
+    env.reset(seed=0, options=opts)
+    assert env.step(FWD)[3] is False and env.step(FWD)[3] is True  # truncated at max_steps
+    with pytest.raises(RuntimeError, match=r"call reset\(\)"):
+        env.step(FWD)
+    env.reset(seed=1, options=opts)
+    assert env.step(FWD)[1] == pytest.approx(-0.01 + 0.25)
+    wrapped = gym.make("tbro/MultiON-v0", m=1, k=2, layouts=[CORRIDOR], max_steps=1)
+    wrapped.reset(seed=0)
+    wrapped.step(FWD)
+    with pytest.raises(RuntimeError, match="after the episode ended"):
+        wrapped.step(FWD)
+
+
 def test_smon_found_near_a_later_goal_is_wrong():
     env = corridor_env(m=2)
     env.reset(seed=0, options={"goal_cells": [(7, 1), (2, 1)], "agent_pos": (3, 1),
