@@ -27,6 +27,7 @@ from tbro_domains.navigation.agents import (
 )
 
 ENV_ID = "tbro/MultiON-v0"
+MAKE_ID = f"tbro_domains.navigation:{ENV_ID}"  # gym.make imports (registers) the domain itself
 METRICS: tuple[str, ...] = ("success", "progress", "spl", "ppl")
 
 
@@ -42,14 +43,12 @@ def make_env_factory(
     render_mode: str | None = None,
 ) -> Callable[[], gym.Env]:
     """A zero-argument constructor of ``tbro/MultiON-v0`` for the env-side ``agent`` input."""
-    import tbro_domains.navigation  # noqa: F401  (registers the env id)
-
     env_agent, _, _ = agent_spec(agent)
     kwargs = dict(env_kwargs or {})
 
     def make() -> gym.Env:
         return gym.make(
-            ENV_ID,
+            MAKE_ID,
             task=task,
             m=m,
             k=k,

@@ -1,5 +1,9 @@
 """MultiON environment rules, scripted episodes, observation contract, determinism, configs."""
 
+import subprocess
+import sys
+import textwrap
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -94,6 +98,24 @@ def test_step_after_the_episode_ended_raises_until_reset():
     wrapped.step(FWD)
     with pytest.raises(RuntimeError, match="after the episode ended"):
         wrapped.step(FWD)
+
+
+def test_gym_make_works_in_a_process_that_imports_only_gymnasium(tmp_path):
+    # gymnasium 1.x has no plugin entry points: the module-qualified id imports the domain
+    code = textwrap.dedent("""
+        import sys
+        import gymnasium as gym
+        assert not any(m.startswith("tbro") for m in sys.modules), "domain imported early"
+        env = gym.make("tbro_domains.navigation:tbro/MultiON-v0", m=1, k=2, size=9,
+                       n_train_layouts=1, max_steps=3)
+        obs, _ = env.reset(seed=0)
+        assert env.unwrapped.__class__.__name__ == "MultiONEnv" and obs["rgbd"].ndim == 3
+        gym.make("tbro/MultiON-v0", m=1, k=2, size=9, n_train_layouts=1).reset(seed=0)
+        print("ok")
+    """)
+    out = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, capture_output=True,
+                         text=True, timeout=60)
+    assert out.returncode == 0 and out.stdout.strip() == "ok", out.stderr[-2000:]
 
 
 def test_smon_found_near_a_later_goal_is_wrong():
