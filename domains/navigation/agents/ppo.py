@@ -47,7 +47,8 @@ class PPOConfig:
 
     MultiON's ``ppo_multinav.yaml`` differs in: 18 envs, 2 epochs x 4 minibatches, max grad norm
     0.2, no advantage normalisation, and a value loss clipped at the (decaying) policy clip,
-    which on its unnormalised returns (10-45 here) freezes the critic as the clip shrinks.
+    which on unnormalised returns (10-45 in this env at the former reward scale 1.0) freezes
+    the critic as the clip shrinks.
     """
 
     num_envs: int = 8
