@@ -1,4 +1,4 @@
-"""PPO with a GRU core on vectorised MultiON environments (MultiON's settings scaled for CPU).
+"""PPO with a GRU core on vectorised MultiON environments (the settings used: ``PPOConfig``).
 
 Reproducibility and resume: training is cut into *chunks* of ``chunk_updates`` PPO updates. Each
 chunk starts from a fixed state derived only from ``(seed, chunk index)``: the envs are reset with
@@ -7,6 +7,11 @@ running at a chunk boundary are truncated, after being bootstrapped with V(s_T) 
 rollout, which is the standard truncation treatment). A checkpoint written at a chunk boundary
 therefore holds everything the future depends on (network, optimizer, counters, logged rows), so
 resuming from it gives exactly the same parameters as an uninterrupted run.
+
+The episodes cut that way (and those still running when training ends) are not hidden: the log
+row of a chunk's last update counts them in ``episodes_cut`` and reports their metrics so far as
+``cut_*`` (``cut_return``, ``cut_progress``, ``cut_steps``, ...), next to the ``ep_*`` means of
+the episodes that ended by themselves (terminated or at the env's step limit).
 """
 
 from __future__ import annotations
@@ -30,7 +35,21 @@ EnvFactory = Callable[[], gym.Env]
 
 @dataclass(frozen=True)
 class PPOConfig:
-    """PPO hyper-parameters (MultiON: 18 envs, T 128, 2 epochs, 4 minibatches, hidden 512/768)."""
+    """PPO hyper-parameters; the defaults are the ones used (``NavigationConfig`` and the
+    benchmarks override only num_envs, rollout_len, epochs, num_minibatches, lr, linear_decay and
+    chunk_updates, and say so).
+
+    Used: 8 envs x T 128 steps, 4 epochs x 2 minibatches of whole sequences, clip 0.2, gamma
+    0.99, GAE lambda 0.95, entropy 0.01, value coefficient 0.5, Adam lr 2.5e-4 (eps 1e-5),
+    max grad norm 0.5, normalised advantages, unclipped value loss (``value_clip=None``), aux
+    coefficients 0.25 each (Marza et al.), chunks of 10 updates. ``linear_decay`` decays the lr
+    and the policy clip linearly to 0 (the clip floored at 1e-3); the value clip never decays.
+
+    MultiON's ``ppo_multinav.yaml`` differs in: 18 envs, 2 epochs x 4 minibatches, max grad norm
+    0.2, no advantage normalisation, and a value loss clipped at the (decaying) policy clip,
+    which on unnormalised returns (10-45 in this env at the former reward scale 1.0) freezes
+    the critic as the clip shrinks.
+    """
 
     num_envs: int = 8
     rollout_len: int = 128
@@ -44,7 +63,7 @@ class PPOConfig:
     lr: float = 2.5e-4
     adam_eps: float = 1e-5
     max_grad_norm: float = 0.5
-    clip_value_loss: bool = True
+    value_clip: float | None = None
     normalize_advantage: bool = True
     linear_decay: bool = True
     aux_seen_coef: float = 0.25
@@ -71,6 +90,9 @@ class PPOConfig:
             v = getattr(self, key)
             if not (np.isfinite(v) and v > 0):
                 raise ValueError(f"PPOConfig.{key} must be finite and > 0, got {v!r}")
+        vc = self.value_clip
+        if vc is not None and (isinstance(vc, bool) or not (np.isfinite(vc) and vc > 0)):
+            raise ValueError(f"PPOConfig.value_clip must be None or finite and > 0, got {vc!r}")
         for key in (
             "entropy_coef",
             "value_coef",
@@ -224,6 +246,7 @@ class PPOTrainer:
         self._h = self.policy.initial_state(N)
         self._masks = torch.zeros(N)
         self._ep_return = np.zeros(N)
+        self._ep_steps = np.zeros(N, dtype=np.int64)
         self._chunk_started = chunk
 
     def _progress(self) -> float:
@@ -252,6 +275,7 @@ class PPOTrainer:
             rewards = torch.as_tensor(np.asarray(rew, dtype=np.float32))
             done = np.logical_or(term, trunc)
             self._ep_return += np.asarray(rew, dtype=np.float64)
+            self._ep_steps += 1
             boot = np.nonzero(np.logical_and(trunc, np.logical_not(term)))[0]
             if len(boot):
                 # bootstrap a step-limit truncation with the value of the true final observation
@@ -268,6 +292,7 @@ class PPOTrainer:
                 ep["terminated"] = float(term[i])
                 episodes.append(ep)
                 self._ep_return[i] = 0.0
+                self._ep_steps[i] = 0
             self._obs = obs_to_tensors(obs)
             self._labels = privileged_labels(infos, N)
             self._h = h_new
@@ -277,11 +302,29 @@ class PPOTrainer:
         st.compute_returns(cfg.gamma, cfg.gae_lambda)
         return episodes
 
+    def running_episodes(self) -> list[dict[str, float]]:
+        """Metrics so far of the episodes in progress (at least one step taken): the episodes a
+        chunk reset (or the end of training) cuts. Env metrics come from the unwrapped env's
+        ``current_episode_metrics()`` where it has one; ``return`` and ``steps`` always."""
+        out: list[dict[str, float]] = []
+        for i, env in enumerate(self.envs.envs):
+            if self._ep_steps[i] == 0:
+                continue
+            so_far = getattr(env.unwrapped, "current_episode_metrics", None)
+            ep = {k: float(v) for k, v in so_far().items()} if so_far is not None else {}
+            ep["return"] = float(self._ep_return[i])
+            ep["steps"] = float(self._ep_steps[i])
+            out.append(ep)
+        return out
+
     # ---------------------------------------------------------------- update
     def losses(
         self, mb: dict[str, Any], clip: float, adv_mean: float, adv_std: float
     ) -> dict[str, Tensor]:
-        """PPO (clipped surrogate, clipped value, entropy) and auxiliary losses on one minibatch."""
+        """PPO (clipped surrogate, value, entropy) and auxiliary losses on one minibatch.
+
+        ``clip`` (the current, possibly decayed policy clip) only clips the probability ratio; the
+        value loss is plain MSE, or clipped at the fixed ``cfg.value_clip`` (in return units)."""
         cfg, pol = self.cfg, self.policy
         logits, values, feats, _ = pol.forward_seq(mb["obs"], mb["h0"], mb["masks"])
         logp_all = torch.log_softmax(logits, -1)
@@ -294,8 +337,9 @@ class PPOTrainer:
         surr = torch.min(ratio * adv, ratio.clamp(1 - clip, 1 + clip) * adv)
         policy_loss = -surr.mean()
         ret = mb["returns"]
-        if cfg.clip_value_loss:
-            v_clip = mb["values"] + (values - mb["values"]).clamp(-clip, clip)
+        if cfg.value_clip is not None:
+            dv = (values - mb["values"]).clamp(-cfg.value_clip, cfg.value_clip)
+            v_clip = mb["values"] + dv
             value_loss = 0.5 * torch.max((values - ret) ** 2, (v_clip - ret) ** 2).mean()
         else:
             value_loss = 0.5 * ((values - ret) ** 2).mean()
@@ -375,7 +419,8 @@ class PPOTrainer:
 
     # ----------------------------------------------------------------- train
     def train_update(self) -> dict[str, float]:
-        """One collect + update (a new chunk starts at a boundary); returns the log row."""
+        """One collect + update (a new chunk starts at a boundary); returns the log row, with the
+        episodes cut at the end of the chunk (``episodes_cut``, ``cut_*``) on its last update."""
         chunk = self.update_idx // self.cfg.chunk_updates
         if self._chunk_started != chunk:
             self._begin_chunk(chunk)
@@ -393,6 +438,10 @@ class PPOTrainer:
         for k in keys:
             vals = [ep[k] for ep in episodes if k in ep]
             row[f"ep_{k}"] = float(np.mean(vals)) if vals else float("nan")
+        cut = self.running_episodes() if self.at_checkpoint() else []
+        row["episodes_cut"] = len(cut)
+        for k in sorted({k for ep in cut for k in ep}):
+            row[f"cut_{k}"] = float(np.mean([ep[k] for ep in cut if k in ep]))
         row.update(stats)
         row["fps"] = self.cfg.frames_per_update / dt
         self.rows.append(row)

@@ -79,7 +79,7 @@ class MultiONEnv(MiniGridEnv):
     Actions: 0 FOUND, 1 forward (into a wall: no-op; objects are walk-through), 2 turn left,
     3 turn right (90 degrees). FOUND succeeds when the current goal (S-MON) / any unfound goal
     (U-MON) is within ``success_radius`` (geodesic BFS cells or Euclidean); a wrong FOUND ends
-    the episode; ``max_steps`` truncates it.
+    the episode; ``max_steps`` truncates it. ``step()`` after the end raises until ``reset()``.
 
     Observation (``spaces.Dict``):
 
@@ -103,6 +103,9 @@ class MultiONEnv(MiniGridEnv):
 
     Reward: slack_reward (-0.01) + distance_reward_scale * (d_{t-1} - d_t) to the current /
     nearest unfound goal + found_reward (3) per correct FOUND - wrong_found_penalty (0).
+    MultiON's shaping is the geodesic progress in metres with 0.25 m forward steps, i.e. 0.25
+    per step towards the goal; one cell is one step here, so the default scale is 0.25 (at 1.0
+    the shaping was about 85 % of an oracle's return, outweighing the +3 per found).
     ``reset(options=...)`` can fix the layout, goals and start pose for scripted episodes.
     """
 
@@ -130,7 +133,7 @@ class MultiONEnv(MiniGridEnv):
         max_depth: float = 10.0,
         fog_fov: float | None = None,
         fog_radius: float = 7.0,
-        distance_reward_scale: float = 1.0,
+        distance_reward_scale: float = 0.25,
         slack_reward: float = -0.01,
         found_reward: float = 3.0,
         wrong_found_penalty: float = 0.0,
@@ -145,8 +148,9 @@ class MultiONEnv(MiniGridEnv):
         categories; agent "nomap" | "oraclemap" | "oracleegomap" (whether and how ``map`` is
         observed); split "train" | "val" | "test" | "test_family" picks the layout set
         (``layouts.layout_split``): train has n_layouts or else n_train_layouts (20) layouts, the
-        others n_layouts or 50 and exclude the first n_train_layouts training layouts; size is
-        the house side in cells; ``layouts`` overrides the split with explicit Layout objects.
+        others n_layouts or 50, none equal to any layout of the whole training pool
+        (``layouts.training_pool``; so n_train_layouts does not change them); size is the house
+        side in cells; ``layouts`` overrides the split with explicit Layout objects.
         success_radius R in cells under radius_metric; crop_size odd map side; n_distractors
         extra objects of non-goal categories; image_width / image_height / hfov / max_depth
         the camera; fog_fov (default hfov) / fog_radius the fog-of-war view cone;
@@ -199,7 +203,7 @@ class MultiONEnv(MiniGridEnv):
                 n_layouts = _require_int("n_layouts", n_layouts, 1)
             if split == "train" and n_layouts is None:
                 n_layouts = n_train_layouts
-            self.layouts = layout_split(split, n_layouts, size, n_train_layouts)
+            self.layouts = layout_split(split, n_layouts, size)
         else:
             self.layouts = tuple(layouts)
             if not self.layouts or not all(isinstance(lay, Layout) for lay in self.layouts):
@@ -241,6 +245,7 @@ class MultiONEnv(MiniGridEnv):
         self.reward_range = (-math.inf, math.inf)
         self._reset_options: dict[str, Any] = {}
         self._geo: LayoutGeometry | None = None
+        self._episode_over = False
 
     # ------------------------------------------------------------------ episode generation
     def reset(
@@ -359,6 +364,7 @@ class MultiONEnv(MiniGridEnv):
         self._explored = np.zeros(n_px, dtype=bool)
 
         # Episode bookkeeping.
+        self._episode_over = False
         self._found = np.zeros(m, dtype=bool)
         self._found_order: list[int] = []
         self._path_at_find: list[int] = []
@@ -517,6 +523,10 @@ class MultiONEnv(MiniGridEnv):
             self._path_at_find, self._path_length, self.step_count,
         )
 
+    def current_episode_metrics(self) -> dict[str, float]:
+        """MultiON's metrics of the episode so far (what it scores if cut now)."""
+        return episode_metrics(self.episode_record())
+
     # ------------------------------------------------------------------ dynamics
     def step(self, action: int) -> tuple[dict[str, Any], float, bool, bool, dict[str, Any]]:
         a = int(action)
@@ -524,6 +534,10 @@ class MultiONEnv(MiniGridEnv):
             raise ValueError(f"action must be in {{0, 1, 2, 3}}, got {action!r}")
         if self._geo is None:
             raise RuntimeError("call reset() before step()")
+        if self._episode_over:
+            raise RuntimeError(
+                "step() called after the episode ended (terminated or truncated); call reset()"
+            )
         self.step_count += 1
         reward = self.slack_reward
         terminated = False
@@ -559,6 +573,7 @@ class MultiONEnv(MiniGridEnv):
                 terminated = True
         self._target, self._ref_distance = target, dist
         truncated = (not terminated) and self.step_count >= self.max_steps
+        self._episode_over = terminated or truncated
         self._prev_action = a
         if a != FOUND:
             self._reveal()

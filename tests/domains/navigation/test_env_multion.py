@@ -1,5 +1,9 @@
 """MultiON environment rules, scripted episodes, observation contract, determinism, configs."""
 
+import subprocess
+import sys
+import textwrap
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -33,7 +37,8 @@ def test_perfect_route_success_spl_one_and_rewards():
     assert info["privileged"]["distance"] == 5.0
     steps = run(env, [FWD] * 4 + [FOUND])
     rewards = [s[1] for s in steps]
-    assert rewards[:4] == pytest.approx([-0.01 + 1.0] * 4)
+    # MultiON's 0.25 per step of progress (0.25 m steps); the default was 1.0 per cell
+    assert rewards[:4] == pytest.approx([-0.01 + 0.25] * 4)
     assert rewards[4] == pytest.approx(-0.01 + 3.0)
     obs, _, terminated, truncated, info = steps[-1]
     assert terminated and not truncated
@@ -74,6 +79,45 @@ def test_wrong_found_ends_episode_with_progress_and_ppl():
         env.step(4)
 
 
+def test_step_after_the_episode_ended_raises_until_reset():
+    env = corridor_env(max_steps=2)
+    opts = {"goal_cells": [(6, 1)], "agent_pos": (1, 1), "agent_dir": EAST}
+    env.reset(seed=0, options=opts)
+    _, _, terminated, _, _ = env.step(FOUND)  # wrong FOUND: terminated
+    assert terminated
+    with pytest.raises(RuntimeError, match="after the episode ended"):
+        env.step(FWD)
+    env.reset(seed=0, options=opts)
+    assert env.step(FWD)[3] is False and env.step(FWD)[3] is True  # truncated at max_steps
+    with pytest.raises(RuntimeError, match=r"call reset\(\)"):
+        env.step(FWD)
+    env.reset(seed=1, options=opts)
+    assert env.step(FWD)[1] == pytest.approx(-0.01 + 0.25)
+    wrapped = gym.make("tbro/MultiON-v0", m=1, k=2, layouts=[CORRIDOR], max_steps=1)
+    wrapped.reset(seed=0)
+    wrapped.step(FWD)
+    with pytest.raises(RuntimeError, match="after the episode ended"):
+        wrapped.step(FWD)
+
+
+def test_gym_make_works_in_a_process_that_imports_only_gymnasium(tmp_path):
+    # gymnasium 1.x has no plugin entry points: the module-qualified id imports the domain
+    code = textwrap.dedent("""
+        import sys
+        import gymnasium as gym
+        assert not any(m.startswith("tbro") for m in sys.modules), "domain imported early"
+        env = gym.make("tbro_domains.navigation:tbro/MultiON-v0", m=1, k=2, size=9,
+                       n_train_layouts=1, max_steps=3)
+        obs, _ = env.reset(seed=0)
+        assert env.unwrapped.__class__.__name__ == "MultiONEnv" and obs["rgbd"].ndim == 3
+        gym.make("tbro/MultiON-v0", m=1, k=2, size=9, n_train_layouts=1).reset(seed=0)
+        print("ok")
+    """)
+    out = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, capture_output=True,
+                         text=True, timeout=60)
+    assert out.returncode == 0 and out.stdout.strip() == "ok", out.stderr[-2000:]
+
+
 def test_smon_found_near_a_later_goal_is_wrong():
     env = corridor_env(m=2)
     env.reset(seed=0, options={"goal_cells": [(7, 1), (2, 1)], "agent_pos": (3, 1),
@@ -93,7 +137,8 @@ def test_umon_any_order_shortest_route_and_nearest_goal_shaping():
     assert obs["goal"].tolist() == [1, 0, 0, 0]
     assert info["privileged"]["current_goal"] == 0 and info["privileged"]["distance"] == 4.0
     steps = run(env, [LEFT, LEFT, FWD, FWD, FWD, FOUND])
-    assert [s[1] for s in steps[2:5]] == pytest.approx([0.99] * 3)
+    # -0.01 + 0.25 per cell towards the goal (the shaping scale was 1.0 before: 0.99)
+    assert [s[1] for s in steps[2:5]] == pytest.approx([0.24] * 3)
     m = steps[-1][4]["episode_metrics"]
     assert m["success"] == 1.0 and m["length"] == 3.0
     rec = env.episode_record()

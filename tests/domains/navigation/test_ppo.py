@@ -143,6 +143,30 @@ def test_truncation_is_bootstrapped_and_cuts_gae() -> None:
     tr.close()
 
 
+def test_episodes_cut_by_the_chunk_reset_are_counted_in_the_log() -> None:
+    # Each chunk starts with a reset of every env: the episodes still running are cut. They
+    # must show up in the log row of the chunk's last update, not silently disappear.
+    N, T, chunk = 3, 8, 2
+    cfg = PPOConfig(num_envs=N, rollout_len=T, num_minibatches=1, chunk_updates=chunk)
+    tr = PPOTrainer(lambda: toy(max_steps=6), make_policy(seed=1), cfg, seed=4, total_updates=4)
+    rows = []
+    for _ in range(4):
+        rows.append(tr.train_update())
+        if tr.at_checkpoint():
+            # envs whose last step ended an episode hold a fresh one with no step yet: not cut
+            assert rows[-1]["episodes_cut"] == N - int(tr.storage.dones[-1].sum())
+    tr.close()
+    assert [r["episodes_cut"] > 0 for r in rows] == [False, True, False, True]
+    for first in range(0, 4, chunk):
+        part = rows[first : first + chunk]
+        # every env step of the chunk belongs to a finished or to a cut episode
+        steps = sum(r["episodes"] * r.get("ep_steps", 0.0) for r in part)
+        steps += part[-1]["episodes_cut"] * part[-1]["cut_steps"]
+        assert steps == pytest.approx(N * T * chunk)
+        assert sum(r["episodes"] for r in part) > 0  # both kinds occur in this run
+        assert {"cut_return", "cut_success", "cut_progress"} <= set(part[-1])
+
+
 def test_minibatches_are_whole_sequences_partitioning_envs() -> None:
     space = toy().observation_space
     T, N = 5, 6
@@ -180,9 +204,12 @@ def uniform_policy() -> NavPolicy:
 
 
 def test_short_ppo_run_beats_random_policy() -> None:
+    # The tiny learning test, with the default FOUND bias and unclipped value loss. FOUND is the
+    # whole toy task, so the FOUND-averse initial policy needs 60 constant-lr updates here
+    # (success 0.97) where a uniform one needed 40 decayed ones (at 40: 0.24 instead of 0.95).
     pol = make_policy("nomap", seed=0)
-    cfg = PPOConfig(num_envs=8, rollout_len=32, num_minibatches=2, lr=5e-3)
-    tr = PPOTrainer(toy, pol, cfg, seed=0, total_updates=40)
+    cfg = PPOConfig(num_envs=8, rollout_len=32, num_minibatches=2, lr=5e-3, linear_decay=False)
+    tr = PPOTrainer(toy, pol, cfg, seed=0, total_updates=60)
     tr.train()
     tr.close()
     trained = evaluate_policy(pol, toy, episodes=128, num_envs=8, seed=11)
@@ -250,6 +277,41 @@ def test_checkpoint_with_other_config_is_rejected() -> None:
     other.close()
 
 
+def test_critic_loss_does_not_depend_on_the_policy_clip() -> None:
+    # The policy clip decays with the lr (to 1e-3 at the end); it used to clip the value loss
+    # too, which froze the critic on returns of 10-45. Shift the critic (and the actor) so V
+    # (and the ratio) move away from the stored values, then compare two policy clips.
+    def batch_and_trainer(value_clip: float | None) -> tuple[PPOTrainer, dict]:
+        cfg = PPOConfig(num_envs=2, rollout_len=12, num_minibatches=1, value_clip=value_clip)
+        tr = PPOTrainer(toy, make_policy(seed=2), cfg, seed=0, total_updates=1)
+        tr._begin_chunk(0)
+        tr.collect()
+        with torch.no_grad():
+            tr.policy.critic.bias += 1.0
+            tr.policy.actor.bias[1] += 0.5
+        return tr, next(tr.storage.minibatches(1))
+
+    tr, mb = batch_and_trainer(None)
+    wide, narrow = tr.losses(mb, 0.2, 0.0, 1.0), tr.losses(mb, 1e-3, 0.0, 1.0)
+    assert float(wide["value_loss"]) == float(narrow["value_loss"])
+    assert float(wide["policy_loss"]) != float(narrow["policy_loss"])  # the clip does act
+    with torch.no_grad():
+        _, values, _, _ = tr.policy.forward_seq(mb["obs"], mb["h0"], mb["masks"])
+    mse = 0.5 * ((values - mb["returns"]) ** 2).mean()
+    assert float(wide["value_loss"]) == pytest.approx(float(mse), rel=1e-6)
+    tr.close()
+    # the optional value clip is its own fixed width, still independent of the policy clip
+    tr, mb = batch_and_trainer(0.5)
+    mb = {**mb, "returns": values + 0.1}  # V moved 1.0 towards the returns: the clip bites
+    a, b = tr.losses(mb, 0.2, 0.0, 1.0), tr.losses(mb, 1e-3, 0.0, 1.0)
+    assert float(a["value_loss"]) == float(b["value_loss"])
+    v_clip = mb["values"] + (values - mb["values"]).clamp(-0.5, 0.5)
+    want = 0.5 * torch.max((values - mb["returns"]) ** 2, (v_clip - mb["returns"]) ** 2).mean()
+    assert float(a["value_loss"]) == pytest.approx(float(want), rel=1e-6)
+    assert float(a["value_loss"]) > 0.5 * 0.1**2 + 1e-3  # above the unclipped loss
+    tr.close()
+
+
 def test_aux_heads_get_gradients_only_in_aux_agent() -> None:
     cfg = PPOConfig(num_envs=2, rollout_len=8, num_minibatches=1)
     for agent in ("nomap", "oraclemap", "oracleegomap", "oracleegomap_aux"):
@@ -291,6 +353,8 @@ def test_bad_config_errors_name_the_key() -> None:
         PPOConfig(gae_lambda=1.5)
     with pytest.raises(ValueError, match="lr"):
         PPOConfig(lr=float("nan"))
+    with pytest.raises(ValueError, match="value_clip"):
+        PPOConfig(value_clip=0.0)
     with pytest.raises(ValueError, match="hidden"):
         PolicyConfig(hidden=0)
     with pytest.raises(TypeError, match="bogus"):
