@@ -1,6 +1,8 @@
 """The residual-checked ``ok`` mask: inaccurate, starved and infeasible solves are caught by every
 backend, with a reason; accurate solves pass."""
 
+import re
+
 import cvxpy as cp
 import numpy as np
 import pytest
@@ -39,7 +41,10 @@ def test_badly_scaled_qp_is_either_accurate_or_masked():
     assert bool(RobustLayer(prob, [c], [x])(cv).ok[0])
     loose = RobustLayer(prob, [c], [x], backend="cvxpylayers",
                         solver_args={"eps_abs": 1e-4, "eps_rel": 1e-4})
-    assert not bool(loose(cv).ok[0]) and "certified optimum" in loose.last_failures[0]
+    # masked either way: SCS's loose point violates a constraint (seen with SCS 3.3.2) or, when
+    # feasible, its objective is far from the certified optimum (seen with earlier versions)
+    assert not bool(loose(cv).ok[0])
+    assert re.search("certified optimum|primal residual", loose.last_failures[0])
 
 
 @pytest.mark.parametrize("backend,args", [("qp", {"max_iter": 3}),
