@@ -294,3 +294,18 @@ def test_picnn_set_at_its_minimum_gives_the_best_response_to_the_minimiser():
     J = lib.W @ (m_min / m_min.sum())
     assert float(plan.value[0]) == pytest.approx(J.min(), abs=1e-5)
     assert np.all(J[plan.lam[0].numpy() > 1e-6] <= J.min() + 1e-4)
+
+
+def test_readme_planner_example_runs():
+    import re
+    from pathlib import Path
+
+    readme = Path(__file__).resolve().parents[3] / "README.md"
+    blocks = [b for b in re.findall(r"```python\n(.*?)```", readme.read_text(), flags=re.S)
+              if "SearchPlanner.from_picnn" in b]
+    assert len(blocks) == 1
+    ns: dict = {}
+    exec(compile(blocks[0], "README planner example", "exec"), ns)  # noqa: S102
+    plan = ns["plan"]
+    assert bool(plan.ok.all()) and plan.lam.shape == (2, 393)
+    assert torch.allclose(plan.action_probs().sum(1), torch.ones(2, dtype=torch.float64))
