@@ -27,7 +27,9 @@ from tbro.predictors import (
     BoxPredictor,
     EllipsoidPredictor,
     PICNNPredictor,
+    QuantileBandPredictor,
     SetPredictor,
+    pinball_loss,
 )
 from tbro.registry import available_domains, get_domain, register_domain
 from tbro.robust import NonAffineUncertaintyError, RobustProblem, robust_counterpart
@@ -44,9 +46,11 @@ __all__ = [
     "DataSplits",
     "Domain", "E2ETrainer", "ETOTrainer", "EllipsoidPredictor", "EllipsoidSet", "LayerBackend",
     "LayerResult", "NonAffineUncertaintyError", "PICNNPredictor", "PICNNSet", "PolyhedralLift",
-    "PolyhedralSet", "RobustLayer", "RobustProblem", "SetPredictor", "SupervisedConfig",
+    "PolyhedralSet", "QuantileBandPredictor", "RobustLayer", "RobustProblem", "SetPredictor",
+    "SupervisedConfig",
     "SupervisedDomain", "TrainConfig", "UncertaintySet", "WeightedSum", "available_domains",
     "box_score", "conformal_quantile", "conformal_rank", "coverage_bounds", "ellipsoid_score",
-    "evaluate", "from_dict", "get_domain", "io", "provenance", "min_norm_weights", "register_domain",
+    "evaluate", "from_dict", "get_domain", "io", "provenance", "min_norm_weights", "pinball_loss",
+    "register_domain",
     "robust_counterpart",
 ]

@@ -8,6 +8,7 @@ parameters for the calibrated set ``{y : score(x, y) ≤ q}``.
 from __future__ import annotations
 
 import abc
+import copy
 import warnings
 
 import numpy as np
@@ -60,6 +61,13 @@ class SetPredictor(nn.Module, abc.ABC):
     @abc.abstractmethod
     def make_set(self) -> UncertaintySet:
         """A fresh uncertainty set of this predictor's family."""
+
+    def at_level(self, alpha: float) -> SetPredictor:
+        """The predictor to calibrate at miscoverage ``alpha``: ``self`` for every family whose
+        score does not depend on α; a view sharing the parameters for families that learn one
+        set per level (:class:`QuantileBandPredictor`). The trainers and the evaluation call it
+        before scoring."""
+        return self
 
 
 class BoxPredictor(SetPredictor):
@@ -119,6 +127,95 @@ class AdditiveBoxPredictor(BoxPredictor):
         if isinstance(q, torch.Tensor) and q.ndim == 1:  # one threshold per member
             q = q.to(r.dtype).unsqueeze(-1)
         return c, F.relu(r + q)
+
+
+def pinball_loss(y: torch.Tensor, pred: torch.Tensor, tau: float) -> torch.Tensor:
+    """Mean quantile (pinball) loss ``max(τ(y − p), (τ − 1)(y − p))``: minimised by the τ-quantile."""
+    r = y - pred
+    return torch.maximum(tau * r, (tau - 1.0) * r).mean()
+
+
+class QuantileBandPredictor(SetPredictor):
+    """Conformalised quantile regression (Romano et al. 2019) as a box, one band per level.
+
+    Heads: a median ``m`` and, for every miscoverage level α in ``alphas``, non-negative offsets
+    giving the band ``[lo_α, hi_α] = [m − d⁻_α, m + d⁺_α]`` (so bands never cross their median),
+    trained by pinball losses at ``α/2``, ``1/2`` and ``1 − α/2``. Score at level α:
+    ``max_t max(lo_t − y_t, y_t − hi_t)`` (additive, so a level shift moves every half-width by
+    the same q); calibrated set: the box ``[lo − q, hi + q]`` (half-width clipped at 0, a superset,
+    so coverage is kept). :meth:`at_level` selects the band; one model serves all levels.
+    """
+
+    kind = "box_cqr"
+
+    def __init__(self, backbone: nn.Module, feat_dim: int, n: int,
+                 alphas: tuple[float, ...] | list[float] = (0.01, 0.05, 0.1, 0.2),
+                 level: float | None = None) -> None:
+        super().__init__(backbone, feat_dim, n)
+        alphas = tuple(float(a) for a in alphas)
+        if not alphas or any(not (0.0 < a < 1.0) for a in alphas):
+            raise ValueError(f"alphas must be levels in (0, 1), got {alphas}")
+        if len(set(alphas)) != len(alphas):
+            raise ValueError(f"alphas must be distinct, got {alphas}")
+        self.alphas = alphas
+        self.median = nn.Linear(feat_dim, n)
+        self.offsets = nn.Linear(feat_dim, 2 * n * len(alphas))
+        self.level_index = self._index(alphas[0] if level is None else level)
+
+    def _index(self, alpha: float) -> int:
+        for j, a in enumerate(self.alphas):
+            if abs(a - float(alpha)) < 1e-12:
+                return j
+        raise ValueError(f"alpha={alpha} is not one of this predictor's levels {self.alphas}; "
+                         "build it with alphas=... including it")
+
+    @property
+    def level(self) -> float:
+        return self.alphas[self.level_index]
+
+    def at_level(self, alpha: float) -> QuantileBandPredictor:
+        """A view at level α sharing every parameter (a shallow copy with another band)."""
+        j = self._index(alpha)
+        if j == self.level_index:
+            return self
+        view = copy.copy(self)
+        view.level_index = j
+        return view
+
+    def bands(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """``(median (B, n), lower (B, L, n), upper (B, L, n))`` for all L levels."""
+        f = self.features(x)
+        m = self.median(f)
+        d = F.softplus(self.offsets(f)).view(*f.shape[:-1], 2, len(self.alphas), self.n)
+        return m, m.unsqueeze(-2) - d[..., 0, :, :], m.unsqueeze(-2) + d[..., 1, :, :]
+
+    def heads(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        _, lo, hi = self.bands(x)
+        return lo[..., self.level_index, :], hi[..., self.level_index, :]
+
+    def score(self, x, y):
+        lo, hi = self.heads(x)
+        return torch.maximum(lo - y, y - hi).amax(-1)
+
+    def pred_loss(self, x, y):
+        m, lo, hi = self.bands(x)
+        loss = pinball_loss(y, m, 0.5)
+        for j, a in enumerate(self.alphas):
+            loss = loss + pinball_loss(y, lo[..., j, :], a / 2) + pinball_loss(y, hi[..., j, :],
+                                                                                1 - a / 2)
+        return loss / (1 + 2 * len(self.alphas))
+
+    def point(self, x):
+        return self.bands(x)[0]
+
+    def set_params(self, x, q):
+        lo, hi = self.heads(x)
+        if isinstance(q, torch.Tensor) and q.ndim == 1:  # one threshold per member
+            q = q.to(lo.dtype).unsqueeze(-1)
+        return 0.5 * (lo + hi), F.relu(0.5 * (hi - lo) + q)
+
+    def make_set(self) -> BoxSet:
+        return BoxSet(self.n)
 
 
 class EllipsoidPredictor(SetPredictor):
@@ -276,5 +373,5 @@ class PICNNPredictor(SetPredictor):
 
 
 PREDICTORS: dict[str, type[SetPredictor]] = {
-    "box": BoxPredictor, "box_add": AdditiveBoxPredictor, "ellipsoid": EllipsoidPredictor,
-    "picnn": PICNNPredictor}
+    "box": BoxPredictor, "box_add": AdditiveBoxPredictor, "box_cqr": QuantileBandPredictor,
+    "ellipsoid": EllipsoidPredictor, "picnn": PICNNPredictor}

@@ -50,6 +50,7 @@ def table6(results: pd.DataFrame, price_scale: float, task_scale: float) -> tupl
 def _calibrated_boxes(
     model: tbro.SetPredictor, splits: tbro.DataSplits, alpha: float, x: torch.Tensor
 ) -> tuple[torch.Tensor, torch.Tensor]:
+    model = model.at_level(alpha)
     with torch.no_grad():
         cal = tbro.ConformalCalibrator(alpha)
         q = cal.calibrate(model.score(*splits.cal))

@@ -152,6 +152,8 @@ class StorageDomain(tbro.SupervisedDomain):
             model = tbro.BoxPredictor(backbone, c.hidden, n)
         elif set_kind == "box_add":
             model = tbro.AdditiveBoxPredictor(backbone, c.hidden, n)
+        elif set_kind == "box_cqr":  # one quantile band per level of the grid
+            model = tbro.QuantileBandPredictor(backbone, c.hidden, n, alphas=tuple(c.alphas))
         elif set_kind == "ellipsoid":
             model = tbro.EllipsoidPredictor(backbone, c.hidden, n)
         elif set_kind == "picnn":

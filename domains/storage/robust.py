@@ -18,8 +18,9 @@ import torch
 import tbro
 from tbro_domains.storage.problem import BatteryParams, battery_problem
 
-SET_KINDS = ("box", "box_add", "ellipsoid", "picnn")
-#: the protocol's sets (``box_add``, the additive-score box, is available as an extra)
+SET_KINDS = ("box", "box_add", "box_cqr", "ellipsoid", "picnn")
+#: the protocol's sets (``box_add``, the additive-score box, and ``box_cqr``, the conformalised
+#: quantile band, are available as extras)
 DEFAULT_SETS = ("box", "ellipsoid", "picnn")
 
 

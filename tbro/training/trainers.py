@@ -210,6 +210,7 @@ class E2ETrainer(_Trainer):
         g = torch.Generator().manual_seed(7_919 * cfg.seed + epoch)
         sums = {"loss": 0.0, "pred": 0.0, "task": 0.0, "failed": 0.0, "skipped": 0.0}
         uset = model.make_set()
+        at = model.at_level(cfg.alpha)  # shares the parameters; the set of level α
         nb = 0
         for idx in _batches(len(X), cfg.batch_size, cfg.seed, epoch):
             half = len(idx) // 2
@@ -219,8 +220,8 @@ class E2ETrainer(_Trainer):
                 sums["skipped"] += 1
                 continue
             opt.zero_grad()
-            q = conformal_quantile(model.score(X[cal], Y[cal]), cfg.alpha)
-            params = model.set_params(X[tsk], q)
+            q = conformal_quantile(at.score(X[cal], Y[cal]), cfg.alpha)
+            params = at.set_params(X[tsk], q)
             res = self.task.decide(uset, params, X[tsk])
             losses = self.task.task_loss(Y[tsk], res, X[tsk])
             ok = res.ok if res.ok.ndim else res.ok.unsqueeze(0)
@@ -293,6 +294,7 @@ def evaluate_with_losses(model: SetPredictor | None, task: Any, splits: DataSpli
     if decision != "oracle":
         if model is None:
             raise ValueError(f"model is required for decision={decision!r}")
+        model = model.at_level(alpha)
         model.eval()
         out["mse"] = float(((model.point(X) - Y) ** 2).mean())
     if decision == "robust":

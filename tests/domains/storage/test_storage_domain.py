@@ -121,3 +121,20 @@ def test_quick_preset_unchanged_by_the_refactor(tmp_path: Path) -> None:
     torch.set_num_threads(1)
     StorageDomain.from_preset("quick", {"data_path": str(DATA)}).run(tmp_path, progress=False)
     assert_matches_reference(tmp_path / "results.csv", "storage_quick_a024563.csv")
+
+
+@needs_data
+def test_quantile_band_box_runs_at_two_levels_from_one_eto_model(tmp_path: Path) -> None:
+    """``box_cqr``: one ETO model learns a band per level; each α's cell calibrates its own band,
+    so the lower α gets the wider set, and coverage is reported per level."""
+    torch.set_num_threads(1)
+    cfg = {**SMALL, "sets": ["box_cqr"], "methods": ["eto", "nominal"], "alphas": [0.05, 0.2],
+           "epochs": 5}
+    StorageDomain.from_preset("quick", cfg).run(tmp_path, progress=False)
+    res = pd.read_csv(tmp_path / "results.csv")
+    eto = res[res["method"] == "eto"].set_index("alpha")
+    assert set(eto.index) == {0.05, 0.2} and (eto["failed"] == 0).all()
+    assert eto["coverage"].between(0, 1).all() and np.isfinite(eto["task_loss"]).all()
+    assert eto.loc[0.05, "coverage"] >= eto.loc[0.2, "coverage"]
+    nominal = res[res["method"] == "nominal"]
+    assert nominal["task_loss"].nunique() == 1  # the point forecast (median) is level-free
