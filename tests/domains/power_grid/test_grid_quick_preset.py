@@ -40,4 +40,5 @@ def test_quick_preset_end_to_end(tmp_path):
     # the experiment-layer refactor left every number of the quick preset unchanged
     from reference_results import assert_matches_reference
 
-    assert_matches_reference(out / "results.csv", "power_grid_quick_a024563.csv")
+    # (the grid's predictors are float32: another CPU's rounding moves q by ~1 ulp = 1.2e-7)
+    assert_matches_reference(out / "results.csv", "power_grid_quick_a024563.csv", rtol=1e-5)
