@@ -19,8 +19,8 @@ COST, BACK, HOLD = torch.tensor([1.0, 1.5, 0.8]), torch.tensor([4.0, 5.0, 3.0]),
 
 @dataclass(frozen=True)
 class NewsvendorConfig(tbro.SupervisedConfig):
-    n_samples: int = 1200
-    noise: float = 0.3
+    n_samples: int = 1200  #: samples drawn, split 50/15/15/20 % into train / cal / val / test
+    noise: float = 0.3  #: standard deviation of the demand noise
 
 
 class Newsvendor(tbro.SupervisedDomain):

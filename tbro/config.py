@@ -1,9 +1,18 @@
-"""Typed configs: frozen dataclasses built from mappings, where an unknown key is an error."""
+"""Typed configs: frozen dataclasses built from mappings, where an unknown key is an error.
+
+Each config field carries its one-line doc next to it, as a string literal right under the field
+(an attribute docstring, which the API reference renders) or as a ``#:`` comment on or above it;
+:func:`field_docs` reads them, and ``tbro run DOMAIN --help`` lists them.
+"""
 
 from __future__ import annotations
 
+import ast
 import dataclasses
+import functools
+import inspect
 import json
+import textwrap
 import types
 import typing
 from collections.abc import Mapping
@@ -97,3 +106,70 @@ def parse_value(text: str) -> Any:
 def to_dict(config: Any) -> dict[str, Any]:
     """A JSON-friendly dict of a dataclass config."""
     return dataclasses.asdict(config)
+
+
+@functools.lru_cache(maxsize=64)
+def _own_field_docs(cls: type) -> dict[str, str]:
+    """Docs of the fields annotated in ``cls``'s own body (not its bases'), read from its source."""
+    try:
+        lines, _ = inspect.getsourcelines(cls)
+    except (OSError, TypeError):  # no source (e.g. a class built at run time)
+        return {}
+    src = textwrap.dedent("".join(lines))
+    body = ast.parse(src).body
+    if not body or not isinstance(body[0], ast.ClassDef):
+        return {}
+    text = src.splitlines()
+    stmts = body[0].body
+    out: dict[str, str] = {}
+    for i, stmt in enumerate(stmts):
+        if not (isinstance(stmt, ast.AnnAssign) and isinstance(stmt.target, ast.Name)):
+            continue
+        doc = ""
+        nxt = stmts[i + 1] if i + 1 < len(stmts) else None
+        if (isinstance(nxt, ast.Expr) and isinstance(nxt.value, ast.Constant)
+                and isinstance(nxt.value.value, str)):
+            doc = nxt.value.value
+        elif "#:" in text[stmt.end_lineno - 1]:  # trailing ``x: int = 1  #: doc``
+            doc = text[stmt.end_lineno - 1].split("#:", 1)[1]
+        else:  # ``#: doc`` lines right above the field
+            above: list[str] = []
+            j = stmt.lineno - 2
+            while j >= 0 and text[j].strip().startswith("#:"):
+                above.insert(0, text[j].strip()[2:])
+                j -= 1
+            doc = " ".join(above)
+        paragraph = inspect.cleandoc(doc).split("\n\n", 1)[0]
+        out[stmt.target.id] = " ".join(paragraph.split())
+    return out
+
+
+def field_docs(cls: type) -> dict[str, str]:
+    """The one-line doc of every field of dataclass ``cls`` (``""`` where it has none).
+
+    A field's doc is the first paragraph of the string literal right under it, or else of its
+    ``#:`` comment (trailing, or the lines right above); a subclass that redeclares a field
+    without a doc keeps its base's.
+    """
+    if not dataclasses.is_dataclass(cls):
+        raise TypeError(f"{cls!r} is not a dataclass")
+    docs: dict[str, str] = {}
+    for klass in reversed(cls.__mro__):
+        if dataclasses.is_dataclass(klass):
+            docs.update({k: v for k, v in _own_field_docs(klass).items() if v})
+    return {f.name: docs.get(f.name, "") for f in dataclasses.fields(cls) if f.init}
+
+
+def field_defaults(cls: type) -> dict[str, Any]:
+    """The default of every init field of dataclass ``cls`` (``dataclasses.MISSING`` if none)."""
+    out: dict[str, Any] = {}
+    for f in dataclasses.fields(cls):
+        if not f.init:
+            continue
+        if f.default is not dataclasses.MISSING:
+            out[f.name] = f.default
+        elif f.default_factory is not dataclasses.MISSING:
+            out[f.name] = f.default_factory()
+        else:
+            out[f.name] = dataclasses.MISSING
+    return out

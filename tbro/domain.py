@@ -74,6 +74,8 @@ class Domain(abc.ABC):
     name: ClassVar[str] = ""
     Config: ClassVar[type] = object
     presets: ClassVar[dict[str, dict[str, Any]]] = {"quick": {}, "full": {}}
+    #: one line per preset saying what it is for (``tbro run NAME --help`` prints it)
+    preset_docs: ClassVar[dict[str, str]] = {}
 
     def __init__(self, config: Any | None = None) -> None:
         self.config = config if config is not None else self.Config()
@@ -89,6 +91,14 @@ class Domain(abc.ABC):
                              f"'{cls.name}', got {preset!r}")
         return cls(from_dict(cls.Config, {**cls.presets[preset], **(overrides or {})}))
 
+    def check_inputs(self) -> None:
+        """Check that the run's inputs (e.g. data files) exist before anything is written.
+
+        Raise ``FileNotFoundError`` naming the missing input and the config key that sets it;
+        the command line reports it in one line. Default: nothing to check.
+        """
+        return None
+
     @abc.abstractmethod
     def run(self, run_dir: Path, progress: bool = True) -> dict[str, Any]:
         """Run the domain's experiment, write results into ``run_dir``, return final metrics."""
@@ -99,38 +109,52 @@ class SupervisedConfig:
     """Fields every supervised domain's config shares. Domains subclass it, add their own fields
     and override defaults; ``set_kinds`` lists the set families a domain supports.
 
-    ``e2e_batch_size`` / ``e2e_patience``: E2E batch size (each batch is split in halves, one for
-    the conformal threshold, one for the task loss) and early-stopping patience; 0 = as ETO.
-    ``online_gamma`` / ``online_window``: the ``eto_online`` method's ACI step size and rolling
-    window of labelled scores (0: all of them), see :class:`tbro.OnlineConformal`.
-    ``e2e_lrs`` / ``e2e_w_preds``: E2E candidates (learning rates; prediction weights, the task
-    weight being 1 − w_pred, 0 = task only); every E2E cell trains their product and keeps the
-    one best on the *validation* task loss (empty: just ``e2e_lr`` / ``w_pred``, ``w_task``).
-    ``q_penalty``: E2E adds ``q_penalty · q²`` to the task loss.
+    Every (seed, set, method, α) combination is one cell of the grid; the doc under each field is
+    what ``tbro run DOMAIN --help`` prints for it.
     """
 
     set_kinds: ClassVar[tuple[str, ...]] = ("box", "ellipsoid", "picnn")
 
     seeds: tuple[int, ...] = (0,)
+    """Training seeds (network initialisation; where the domain says so, also the data split)."""
     sets: tuple[str, ...] = ("box",)
+    """Set families to predict, drawn from the domain's ``set_kinds``."""
     methods: tuple[str, ...] = ("eto", "nominal", "oracle", "e2e")
+    """Methods to compare: eto, eto_online, nominal, oracle, e2e, e2e_<aggregator> (e.g. e2e_gvm)."""
     alphas: tuple[float, ...] = (0.1,)
+    """Miscoverage levels α: each set is calibrated to contain the truth with probability ≥ 1 − α."""
     epochs: int = 30
+    """Most ETO (prediction-loss) training epochs."""
     e2e_epochs: int = 10
+    """Most end-to-end fine-tuning epochs, starting from the ETO model."""
     batch_size: int = 64
+    """ETO batch size (and E2E's when ``e2e_batch_size`` is 0)."""
     lr: float = 1e-3
+    """ETO learning rate (Adam)."""
     e2e_lr: float = 5e-4
+    """E2E learning rate (Adam)."""
     weight_decay: float = 0.0
+    """Adam weight decay of both trainers."""
     w_pred: float = 0.8
+    """E2E weight of the prediction loss."""
     w_task: float = 0.2
+    """E2E weight of the task loss."""
     patience: int = 5
+    """Early-stopping patience, in epochs without improvement on the validation split."""
     e2e_batch_size: int = 0
+    """E2E batch size, each batch split in halves (conformal threshold, task loss); 0: as ETO."""
     e2e_patience: int = 0
+    """E2E early-stopping patience; 0: as ETO."""
     online_gamma: float = 0.005
+    """``eto_online``: step size γ of adaptive conformal inference (0: rolling window only)."""
     online_window: int = 0
+    """``eto_online``: rolling window of labelled scores (0: all of them)."""
     e2e_lrs: tuple[float, ...] = ()
+    """E2E candidate learning rates, the best kept on the validation task loss (empty: ``e2e_lr``)."""
     e2e_w_preds: tuple[float, ...] = ()
+    """E2E candidate prediction weights (task weight 1 − w_pred; empty: ``w_pred`` / ``w_task``)."""
     q_penalty: float = 0.0
+    """E2E adds ``q_penalty · q²`` (q: the batch's conformal threshold) to the task loss."""
 
     def __post_init__(self) -> None:
         bad = [m for m in self.methods if m not in METHODS]

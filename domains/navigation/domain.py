@@ -50,27 +50,49 @@ class NavigationConfig:
     on unseen layouts."""
 
     agent: Literal["nomap", "oraclemap", "oracleegomap", "oracleegomap_aux"] = "oracleegomap"
+    """Baseline agent: no map, an oracle map, an oracle egocentric map, or that plus auxiliary losses."""
     task: Literal["smon", "umon"] = "smon"
+    """S-MON (find the goals in the given order) or U-MON (in any order)."""
     m: int = 2
+    """Goals per episode (1, 2 or 3)."""
     k: int = 8
+    """Object categories the goals are drawn from (m ≤ k ≤ 8)."""
     total_frames: int = 16_384
+    """PPO training frames per seed."""
     num_envs: int = 8
+    """Parallel environments of a PPO rollout."""
     rollout_len: int = 128
+    """Steps per environment in each PPO rollout."""
     epochs: int = 4
+    """PPO epochs over each rollout."""
     num_minibatches: int = 2
+    """PPO minibatches per epoch (whole sequences; must divide ``num_envs``)."""
     lr: float = 2.5e-4
+    """Adam learning rate of PPO."""
     lr_decay: bool = True
+    """Decay the learning rate linearly to 0 over training."""
     hidden: int = 128
+    """Hidden size of the policy's GRU."""
     max_steps: int = 250
+    """Step limit of an episode."""
     crop_size: int = 15
+    """Side of the (egocentric) map crop the oracle agents observe, odd."""
     env_size: int = 17
+    """Side of the house in cells."""
     n_train_layouts: int = 20
+    """Training layouts (evaluation layouts are never among them)."""
     checkpoint_every: int = 5
+    """PPO updates between checkpoints (a killed run resumes from the last one)."""
     seeds: tuple[int, ...] = (0,)
+    """Training seeds (each trains and evaluates its own agent)."""
     eval_splits: tuple[str, ...] = ("test",)
+    """Layout splits to evaluate on: train, val, test (unseen layouts), test_family (held-out family)."""
     eval_episodes: int = 50
+    """Evaluation episodes per split and seed."""
     eval_deterministic: bool = False
+    """Evaluate with the most likely action instead of sampling the policy."""
     render: bool = True
+    """Render one test episode per seed to ``seed_S/episode.png``."""
 
     def __post_init__(self) -> None:
         if self.agent not in AGENTS:
@@ -163,6 +185,11 @@ class NavigationDomain(tbro.Domain):
             "eval_episodes": 500,
             "checkpoint_every": 20,
         },
+    }
+
+    preset_docs: ClassVar[dict[str, str]] = {
+        "quick": "a smoke run with every output file: 16k frames, small houses, constant lr",
+        "full": "the paper-style run: 2M frames per seed (hours), 3 seeds, two test splits",
     }
 
     def run(self, run_dir: Path, progress: bool = True) -> dict[str, Any]:

@@ -41,23 +41,37 @@ class PowerGridConfig(tbro.SupervisedConfig):
 
     ``task_scale`` ($) divides the realised cost inside training and the core's ``task_loss``
     column, so that 0.8 * MSE (standardised) + 0.2 * task are of comparable size; the domain's own
-    table reports dollars. ``feeder_json`` replaces the default 7-node feeder by a JSON file.
+    table reports dollars.
     """
 
     data_seed: int = 0
+    """Seed of the synthetic weather and price series (the same for every training seed)."""
     n_days: int = 365
+    """Days of hourly data generated."""
     history: int = 48
+    """Observed hours (K) the LSTM reads before each forecast origin."""
     horizon: int = 24
+    """Hourly prices (T) predicted and dispatched per day."""
     missing_rate: float = 0.1
+    """Probability that an hour is missing from the observation record."""
     outage_rate: float = 0.01
+    """Probability per hour that a multi-hour outage of the record starts."""
     split: tuple[float, ...] = (0.6, 0.15, 0.1, 0.15)
+    """Chronological train / calibration / validation / test fractions."""
     hidden: int = 32
+    """Hidden size of the LSTM backbone."""
     picnn_hidden: int = 16
+    """Hidden width of the PICNN score."""
     picnn_layers: int = 2
+    """Layers of the PICNN score."""
     reg: float = 100.0
+    """Weight of the quadratic battery-power regulariser in the dispatch objective."""
     task_scale: float = 100.0
+    """Dollars per unit of the training task loss (and of the ``task_loss`` column)."""
     feeder_json: str = ""
+    """A feeder JSON file replacing the default 7-node feeder (empty: the default)."""
     plot_days: int = 7
+    """Test days shown in the price-band plot."""
 
     set_kinds: ClassVar[tuple[str, ...]] = SET_KINDS
 
@@ -105,6 +119,11 @@ class PowerGridDomain(tbro.SupervisedDomain):
             "batch_size": 64,
             "patience": 6,
         },
+    }
+
+    preset_docs: ClassVar[dict[str, str]] = {
+        "quick": "the case study in minutes: one seed, both sets, every method, short training",
+        "full": "the paper's scale: three years of data, three seeds (35-45 min on one core)",
     }
 
     def __init__(self, config: PowerGridConfig | None = None) -> None:

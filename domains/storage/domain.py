@@ -45,16 +45,8 @@ from tbro_domains.storage.robust import DEFAULT_SETS, SET_KINDS, battery_nominal
 @dataclass(frozen=True)
 class StorageConfig(tbro.SupervisedConfig):
     """Storage benchmark settings (defaults overridden from ``SupervisedConfig`` where the
-    protocol differs); see the module docstring for the protocol.
-
-    ``data_path``: the PJM CSV (relative paths from the repo root); empty means
-    ``$TBRO_PJM_DATA`` or ``../shared/data/pjm/storage_data.csv``. ``shuffle``: random instead
-    of chronological test days. ``n_train``/``n_cal``/``n_val``/``test_frac``: split sizes
-    (``n_val`` is taken out of ``n_train``). ``hidden``: MLP backbone width.
-    ``picnn_hidden``/``picnn_layers``/``picnn_eps``: PICNN score (ε‖y‖₁ term for compactness).
-    ``price_lower``/``price_upper``: $/MWh bounds intersected with PICNN sets (PJM's offer cap
-    was $1000/MWh). E2E batches of 256 (split in halves) hold ⌈(n+1)(1−α)⌉ scores down to
-    α = 0.01. ``bound_check_days``: test days on which the PICNN bound guard is checked.
+    protocol differs); see the module docstring for the protocol. E2E batches of 256 (split in
+    halves) hold ⌈(n+1)(1−α)⌉ scores down to α = 0.01.
     """
 
     set_kinds: ClassVar[tuple[str, ...]] = SET_KINDS
@@ -69,18 +61,31 @@ class StorageConfig(tbro.SupervisedConfig):
     e2e_batch_size: int = 256
     e2e_patience: int = 2
     data_path: str = ""
+    """The PJM CSV (relative to the repo root); empty: ``$TBRO_PJM_DATA`` or ``../shared/data/pjm``."""
     shuffle: bool = False
+    """Draw the test days at random instead of the last ``test_frac`` chronologically."""
     n_train: int = 1400
+    """Training days per seed (``n_val`` of them are held out for early stopping)."""
     n_cal: int = 351
+    """Calibration days per seed (conformal calibration only)."""
     n_val: int = 210
+    """Validation days, taken out of ``n_train`` (early stopping and E2E candidate selection)."""
     test_frac: float = 0.2
+    """Share of all days that are test days."""
     hidden: int = 64
+    """Width of the MLP backbone."""
     picnn_hidden: int = 16
+    """Hidden width of the PICNN score."""
     picnn_layers: int = 2
+    """Layers of the PICNN score."""
     picnn_eps: float = 0.05
+    """Weight ε of the PICNN's ε‖y‖₁ term, which makes its sets compact."""
     price_lower: float = 0.0
+    """Lower price bound ($/MWh) intersected with PICNN sets."""
     price_upper: float = 1000.0
+    """Upper price bound ($/MWh) intersected with PICNN sets (PJM's offer cap was $1000/MWh)."""
     bound_check_days: int = 146
+    """Test days on which the PICNN bound guard is checked."""
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -113,12 +118,21 @@ class StorageDomain(tbro.SupervisedDomain):
         "full": {"seeds": list(range(10)), "alphas": [0.01, 0.05, 0.1, 0.2], "e2e_epochs": 5},
     }
 
+    preset_docs: ClassVar[dict[str, str]] = {
+        "quick": "a smoke run of every set and method: one seed, α = 0.1, short training",
+        "full": "the whole protocol: 10 seeds × 4 α × every set, E2E fine-tuning ≤ 5 epochs",
+    }
+
     def __init__(self, config: StorageConfig | None = None) -> None:
         super().__init__(config)
         self.battery = BatteryParams()
         self._pf: dict[tuple[int, ...], float] = {}
 
     # ----------------------------------------------------------------- data
+    def check_inputs(self) -> None:
+        """The PJM CSV must exist (``FileNotFoundError`` naming ``data_path`` otherwise)."""
+        resolve_data_path(self.config.data_path or None)
+
     def raw_data(self) -> StorageData:
         """The unstandardised daily data set (cached per path)."""
         return _cached_data(str(resolve_data_path(self.config.data_path or None)))

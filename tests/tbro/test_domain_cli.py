@@ -64,6 +64,11 @@ def test_cli_runs_a_domain_file_end_to_end(tmp_path):
     assert "| box | e2e |" in proc.stdout
     for f in ("config.json", "results.csv", "summary.csv", "summary.json", "summary.md", "summary.png"):
         assert (out / f).exists(), f
+    # the run ends by saying where its rows, tables and plots are
+    tail = proc.stdout[proc.stdout.index(f"tbro: results written to {out}/"):].splitlines()
+    listed = {line.split()[0]: line.split(None, 1)[1].split(", ") for line in tail[1:]}
+    assert listed["results"] == [str(out / "results.csv")]
+    assert str(out / "summary.md") in listed["tables"] and str(out / "summary.png") in listed["plots"]
 
 
 def test_rows_carry_provenance_and_other_code_versions_are_refused(tmp_path):
@@ -87,8 +92,8 @@ def test_run_help_lists_the_domains_config_keys_and_presets(capsys):
         main(["run", "newsvendor", "--help"])
     assert exc.value.code == 0
     out = capsys.readouterr().out
-    assert "--n_samples" in out and "default 1200" in out and "--e2e_epochs" in out
-    assert "tuple[str, ...]" in out and "presets" in out and "quick:" in out
+    assert "--n_samples" in out and "(default: 1200)" in out and "--e2e_epochs" in out
+    assert "tuple[str, ...]" in out and "presets" in out and "quick" in out
     assert main(["run", "no_such_domain", "--help"]) == 2
 
 

@@ -37,6 +37,8 @@ def test_quick_preset_end_to_end(tmp_path):
     for name in ("table6.md", "table6.json", "summary.md", "results.csv", "price_band.png",
                  "dispatch.png", "paired_vs_eto.md", "paired_vs_nominal.md"):
         assert (out / name).stat().st_size > 0, name
+    ending = proc.stdout.split(f"tbro: results written to {out}/")[1]  # where the plots are
+    assert str(out / "dispatch.png") in ending and str(out / "price_band.png") in ending
     # the experiment-layer refactor left every number of the quick preset unchanged
     from reference_results import assert_matches_reference
 
