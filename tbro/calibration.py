@@ -76,6 +76,7 @@ class ConformalCalibrator:
 
     @property
     def bounds(self) -> tuple[float, float]:
+        """The guaranteed coverage interval for the calibration set's size (see :func:`coverage_bounds`)."""
         if self.n is None:
             raise RuntimeError("call calibrate() before asking for bounds")
         return coverage_bounds(self.n, self.alpha)

@@ -14,7 +14,6 @@ import dataclasses
 import datetime as _dt
 import json
 import sys
-import textwrap
 import typing
 from collections.abc import Iterator
 from pathlib import Path
@@ -129,9 +128,13 @@ def presets_help(cls: Any) -> str:
             same = d is not dataclasses.MISSING and _cli_value(d) == _cli_value(v)
             changes.append(f"{k}={_cli_value(v)}" + (" (= default)" if same else
                                                       f" (default {_cli_value(d)})"))
-        text = ", ".join(changes) if changes else "(the defaults)"
-        lines += textwrap.wrap(text, 100, initial_indent="      ", subsequent_indent="      ",
-                               break_on_hyphens=False)
+        row = "     "
+        for item in changes or ["(the defaults)"]:  # wrap between items, never inside one
+            if len(row) + len(item) > 98 and row.strip():
+                lines.append(row + ",")
+                row = "     "
+            row += (" " if not row.strip() else ", ") + item
+        lines.append(row)
     return "\n".join(lines)
 
 

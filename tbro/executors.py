@@ -36,6 +36,7 @@ class Done:
 
     @property
     def ok(self) -> bool:
+        """True when the job returned (no error)."""
         return self.error is None
 
 
@@ -311,6 +312,7 @@ class RayExecutor(Executor):
 
 EXECUTORS: dict[str, type[Executor]] = {
     "inline": InlineExecutor, "process": ProcessExecutor, "ray": RayExecutor}
+"""Executors by name (``--executor`` of ``tbro run``)."""
 
 
 def make_executor(name: str = "inline", workers: int = 1, address: str | None = None) -> Executor:

@@ -32,6 +32,7 @@ class SetPredictor(nn.Module, abc.ABC):
         self.backbone, self.feat_dim, self.n = backbone, int(feat_dim), int(n)
 
     def features(self, x: torch.Tensor) -> torch.Tensor:
+        """The backbone's features of ``x`` (B, feat_dim); non-finite inputs are an error."""
         if not bool(torch.isfinite(x).all()):
             raise ValueError("x contains NaN or inf values")
         f = self.backbone(x)
@@ -74,6 +75,7 @@ class BoxPredictor(SetPredictor):
         self.min_radius = float(min_radius)
 
     def heads(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Centre (B, n) and radius (B, n) of the unit box, before calibration scales it."""
         f = self.features(x)
         return self.center(f), F.softplus(self.radius(f)) + self.min_radius
 
@@ -135,6 +137,7 @@ class EllipsoidPredictor(SetPredictor):
         self.register_buffer("_cols", torch.tril_indices(n, n)[1], persistent=False)
 
     def heads(self, x):
+        """Mean (B, n) and lower-triangular Cholesky factor L (B, n, n) of the unit ellipsoid."""
         f = self.features(x)
         raw = self.tril(f)
         L = raw.new_zeros(raw.shape[0], self.n, self.n)
@@ -266,6 +269,7 @@ class PICNNPredictor(SetPredictor):
         return lift.A, b
 
     def n_rows(self) -> int:
+        """Rows of the lift, i.e. of the set's ``A`` parameter."""
         k = self.n if self.picnn.eps > 0 else 0
         return 2 * self.picnn.n_layers * self.picnn.hidden + 1 + 2 * k
 
@@ -278,3 +282,4 @@ class PICNNPredictor(SetPredictor):
 PREDICTORS: dict[str, type[SetPredictor]] = {
     "box": BoxPredictor, "box_add": AdditiveBoxPredictor, "ellipsoid": EllipsoidPredictor,
     "picnn": PICNNPredictor}
+"""Predictor class by set kind: ``PREDICTORS[kind](backbone, feat_dim, n)``."""

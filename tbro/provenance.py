@@ -56,6 +56,7 @@ def git_commit() -> str:
 
 
 def versions() -> dict[str, str]:
+    """Versions of Python and of the libraries that shape the numbers (``-`` if not installed)."""
     out = {"python": platform.python_version()}
     for name in _PACKAGES:
         try:

@@ -47,9 +47,11 @@ from tbro.layers.residuals import DEFAULT_RESIDUAL_TOL, residuals
 DEFAULT_CLARABEL_ARGS: dict[str, Any] = {"tol_gap_abs": 1e-10, "tol_gap_rel": 1e-10,
                                          "tol_feas": 1e-10, "tol_ktratio": 1e-8,
                                          "max_iter": 200}
+"""Clarabel's settings in the QP backend (tight: the backward pass needs an accurate point)."""
 DEFAULT_PIQP_ARGS: dict[str, Any] = {"eps_abs": 1e-10, "eps_rel": 1e-10,
                                      "eps_duality_gap_abs": 1e-10, "eps_duality_gap_rel": 1e-10,
                                      "max_iter": 250}
+"""PIQP's settings in the QP backend (the default solver for QPs)."""
 _SETTING_NAMES = set(dir(clarabel.DefaultSettings()))
 
 try:  # PIQP is the faster QP solver here (measured in benchmarks/layer_speed.py); optional
@@ -66,6 +68,7 @@ except ImportError:  # pragma: no cover
 DEFAULT_HIGHS_ARGS: dict[str, Any] = {"primal_feasibility_tolerance": 1e-10,
                                       "dual_feasibility_tolerance": 1e-10,
                                       "ipm_optimality_tolerance": 1e-10}
+"""HiGHS's settings in the QP backend (the default solver for LPs)."""
 QP_SOLVERS = tuple(n for n, mod in (("piqp", piqp), ("clarabel", clarabel), ("highs", highspy))
                    if mod is not None)
 

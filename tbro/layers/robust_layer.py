@@ -41,7 +41,8 @@ class RobustLayer(nn.Module):
     leading batch dimension; unbatched inputs are broadcast. Outputs carry the batch dimension
     iff some input did. Solver arguments set here are defaults; a call may override them.
 
-    ``backend="auto"`` picks ``"qp"`` (Clarabel + exact KKT adjoint) for LP/QP problems and
+    ``backend="auto"`` picks ``"qp"`` (HiGHS for LPs, PIQP for QPs, Clarabel as the retry; exact
+    KKT adjoint) for LP/QP problems and
     ``"conic"`` (diffcp, exact dense adjoint) when the problem has second-order cones;
     ``"cvxpylayers"`` is the reference. Every member's solve is checked (primal and dual
     residuals, duality gap, relative to ``residual_tol``); a failed or inaccurate member is NaN with
@@ -89,6 +90,7 @@ class RobustLayer(nn.Module):
         except SolverFailure as exc:  # this backend cannot take this problem
             raise UnsupportedProblemError(str(exc)) from exc
         self.last_failures: list[str] = []
+        """Why each member of the last call failed (one reason per failed member)."""
         self._last_unbatched = False
 
     @classmethod
@@ -98,6 +100,7 @@ class RobustLayer(nn.Module):
 
     @property
     def parameter_names(self) -> list[str]:
+        """Names of the cvxpy parameters, in the order the layer takes their tensors."""
         return [p.name() for p in self.parameters_]
 
     def _prepare(self, tensors: Sequence[torch.Tensor]) -> tuple[list[torch.Tensor], int | None]:
@@ -144,6 +147,7 @@ class RobustLayer(nn.Module):
 
     @property
     def backend_name(self) -> str:
+        """The backend that ``backend="auto"`` (or the caller) chose: qp, conic or cvxpylayers."""
         return self.backend.name
 
     def forward(self, *tensors: torch.Tensor,

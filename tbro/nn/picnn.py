@@ -28,10 +28,12 @@ class PolyhedralLift:
 
     @property
     def n_aux(self) -> int:
+        """Auxiliary variables of the lift (hidden units, plus n_y for the ε‖y‖₁ term)."""
         return self.A.shape[-1] - self.n_y
 
     @property
     def n_rows(self) -> int:
+        """Inequality rows m of the lift."""
         return self.A.shape[-2]
 
 
