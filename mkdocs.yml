@@ -43,6 +43,7 @@ markdown_extensions:
 
 plugins:
   - search
+  - offline               # search works from file:// too (the browser test opens the site so)
   - autorefs
   - mkdocstrings:
       default_handler: python

@@ -39,14 +39,10 @@ def _undocumented_members(cls: type) -> list[str]:
             continue
         if isinstance(value, staticmethod | classmethod):
             value = value.__func__
-        if isinstance(value, property):
-            doc = next((vars(c)[key].__doc__ for c in cls.__mro__
-                        if key in vars(c) and getattr(vars(c)[key], "__doc__", None)), None)
-        elif inspect.isfunction(value):
-            doc = inspect.getdoc(getattr(cls, key))
-        else:
+        if not (isinstance(value, property) or inspect.isfunction(value)):
             continue
-        if not (doc or "").strip():
+        docs = (inspect.getdoc(vars(c)[key]) for c in cls.__mro__ if key in vars(c))
+        if not any((d or "").strip() for d in docs):  # its own, or the first base's that has one
             out.append(key)
     return out
 
