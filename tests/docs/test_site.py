@@ -64,8 +64,20 @@ def test_site_has_every_page_and_the_results_plots(site):
     assert plots and sorted(p.name for p in (site / "results").glob("*.png")) == plots
     storage = (site / "domains" / "storage.html").read_text()
     assert 'src="../results/storage_benchmark_task_loss_vs_alpha.png"' in storage
-    # the committed results tables are included (headings demoted), not copied by hand
-    assert "−17.919 ± 1.871" in storage or "-17.919 ± 1.871" in storage
+
+
+def test_included_results_tables_are_rendered(site):
+    """Pages include the committed results files (not copies); their tables end up in the HTML."""
+    included = 0
+    for page in DOCS.rglob("*.md"):
+        for path in re.findall(r"^<!-- include: (\S+) -->$", page.read_text(), flags=re.M):
+            rows = [ln for ln in (ROOT / path).read_text().splitlines() if ln.startswith("|")]
+            built = _text((site / page.relative_to(DOCS).with_suffix(".html")).read_text())
+            for row in rows[:1] + rows[2:3]:  # the header and the first data row
+                cells = [re.sub(r"[`*]", "", c).strip() for c in row.strip("|").split("|")]
+                assert all(" ".join(c.split()) in built for c in cells if c), (page.name, path, row)
+            included += 1
+    assert included >= 15
 
 
 @pytest.mark.parametrize("name", sorted(tbro.__all__))
@@ -84,10 +96,13 @@ def test_the_public_api_table_lists_every_name_with_its_signature(site):
     page = (site / "core_api.html").read_text()
     text = _text(page)
     for name in tbro.__all__:
-        path = hooks.canonical_path(getattr(tbro, name))
-        assert 'href="reference/' in page and f"#{path}" in page, name
-    # signatures come from the code, so the documented defaults are the real ones
-    assert "hidden: int = 16" in text.split("PICNNPredictor", 1)[1][:400]
+        obj = getattr(tbro, name)
+        assert 'href="reference/' in page and f"#{hooks.canonical_path(obj)}" in page, name
+        try:  # the code's own signature, so e.g. PICNNPredictor's documented hidden= is the default
+            sig = " ".join(str(inspect.signature(obj)).replace("'", "").split())
+        except (TypeError, ValueError):  # modules; exceptions without an __init__ of their own
+            continue
+        assert f"{name} {sig}" in text, (name, sig)
 
 
 @pytest.fixture(scope="module")
