@@ -173,6 +173,7 @@ class QuantileBandPredictor(SetPredictor):
 
     @property
     def level(self) -> float:
+        """The miscoverage level α whose band this (view of the) predictor scores and sets."""
         return self.alphas[self.level_index]
 
     def at_level(self, alpha: float) -> QuantileBandPredictor:
@@ -192,6 +193,7 @@ class QuantileBandPredictor(SetPredictor):
         return m, m.unsqueeze(-2) - d[..., 0, :, :], m.unsqueeze(-2) + d[..., 1, :, :]
 
     def heads(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(lower, upper)`` (B, n) of the band at :attr:`level`."""
         _, lo, hi = self.bands(x)
         return lo[..., self.level_index, :], hi[..., self.level_index, :]
 
