@@ -71,6 +71,13 @@ class SetPredictor(nn.Module, abc.ABC):
         return self
 
 
+def _per_member(q: torch.Tensor | float, like: torch.Tensor) -> torch.Tensor | float:
+    """A threshold per member (shape (B,)) as a column that broadcasts over ``like`` (B, n)."""
+    if isinstance(q, torch.Tensor) and q.ndim == 1:
+        return q.to(like.dtype).unsqueeze(-1)
+    return q
+
+
 class BoxPredictor(SetPredictor):
     """Centre + non-negative radius; score = normalised residual; set = box (c, q·r)."""
 
@@ -100,8 +107,7 @@ class BoxPredictor(SetPredictor):
 
     def set_params(self, x, q):
         c, r = self.heads(x)
-        if isinstance(q, torch.Tensor) and q.ndim == 1:  # one threshold per member
-            q = q.to(r.dtype).unsqueeze(-1)
+        q = _per_member(q, r)
         return c, r * q
 
     def make_set(self) -> BoxSet:
@@ -126,8 +132,7 @@ class AdditiveBoxPredictor(BoxPredictor):
 
     def set_params(self, x, q):
         c, r = self.heads(x)
-        if isinstance(q, torch.Tensor) and q.ndim == 1:  # one threshold per member
-            q = q.to(r.dtype).unsqueeze(-1)
+        q = _per_member(q, r)
         return c, F.relu(r + q)
 
 
@@ -214,8 +219,7 @@ class QuantileBandPredictor(SetPredictor):
 
     def set_params(self, x, q):
         lo, hi = self.heads(x)
-        if isinstance(q, torch.Tensor) and q.ndim == 1:  # one threshold per member
-            q = q.to(lo.dtype).unsqueeze(-1)
+        q = _per_member(q, lo)
         return 0.5 * (lo + hi), F.relu(0.5 * (hi - lo) + q)
 
     def make_set(self) -> BoxSet:
