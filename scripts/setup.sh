@@ -8,7 +8,7 @@ fi
 .venv/bin/python -m pip install -q --upgrade pip
 # torch first, pinned: 2.13.0 is the CPU wheel available offline; a bare `torch` pulls CUDA builds
 .venv/bin/python -m pip install -q "torch==2.13.0"
-.venv/bin/python -m pip install -q -e ".[navigation,dev,ray,docs]"
+.venv/bin/python -m pip install -q -e ".[navigation,power_grid,dev,ray,docs]"
 # The documentation's browser test (tests/docs/test_browser.py) uses Debian's chromium; install it
 # where we can, and never fail the set-up over it (the test then skips, saying why).
 if ! command -v chromium >/dev/null 2>&1 && ! command -v chromium-browser >/dev/null 2>&1; then
