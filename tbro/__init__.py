@@ -27,13 +27,14 @@ from tbro.predictors import (
     BoxPredictor,
     EllipsoidPredictor,
     PICNNPredictor,
+    ProductPredictor,
     QuantileBandPredictor,
     SetPredictor,
     pinball_loss,
 )
 from tbro.registry import available_domains, get_domain, register_domain
 from tbro.robust import NonAffineUncertaintyError, RobustProblem, robust_counterpart
-from tbro.sets import BoxSet, EllipsoidSet, PICNNSet, PolyhedralSet, UncertaintySet
+from tbro.sets import BoxSet, EllipsoidSet, PICNNSet, PolyhedralSet, ProductSet, UncertaintySet
 from tbro.task import NominalProblem, RobustTask
 from tbro.training import DecisionTask, E2ETrainer, ETOTrainer, TrainConfig, evaluate
 
@@ -46,7 +47,8 @@ __all__ = [
     "DataSplits",
     "Domain", "E2ETrainer", "ETOTrainer", "EllipsoidPredictor", "EllipsoidSet", "LayerBackend",
     "LayerResult", "NonAffineUncertaintyError", "PICNNPredictor", "PICNNSet", "PolyhedralLift",
-    "PolyhedralSet", "QuantileBandPredictor", "RobustLayer", "RobustProblem", "SetPredictor",
+    "PolyhedralSet", "ProductPredictor", "ProductSet", "QuantileBandPredictor", "RobustLayer",
+    "RobustProblem", "SetPredictor",
     "SupervisedConfig",
     "SupervisedDomain", "TrainConfig", "UncertaintySet", "WeightedSum", "available_domains",
     "box_score", "conformal_quantile", "conformal_rank", "coverage_bounds", "ellipsoid_score",

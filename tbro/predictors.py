@@ -10,6 +10,7 @@ from __future__ import annotations
 import abc
 import copy
 import warnings
+from collections.abc import Sequence
 
 import numpy as np
 import torch
@@ -18,7 +19,7 @@ from torch import nn
 
 from tbro.calibration import box_score, ellipsoid_score
 from tbro.nn.picnn import PICNN
-from tbro.sets import BoxSet, EllipsoidSet, PICNNSet, UncertaintySet
+from tbro.sets import BoxSet, EllipsoidSet, PICNNSet, ProductSet, UncertaintySet
 
 
 class SetPredictor(nn.Module, abc.ABC):
@@ -380,6 +381,110 @@ class PICNNPredictor(SetPredictor):
         n_aux = self.picnn.n_layers * self.picnn.hidden + (self.n if self.picnn.eps > 0 else 0)
         return PICNNSet(self.n, self.n_rows(), n_aux, lower=self.lower, upper=self.upper,
                         compact=self.picnn.compact_sublevel_sets)
+
+
+class ProductPredictor(SetPredictor):
+    """One backbone, one set head per block of ``y``; set = the product of the block sets.
+
+    ``parts`` are predictors built on the *features*: each with ``nn.Identity()`` as backbone and
+    ``feat_dim`` equal to this predictor's (see :meth:`build`); part ``k`` predicts
+    ``y[..., offsets[k] : offsets[k+1]]``. The conformal score is the largest *normalised* block
+    score ``max_k (s_k − m_k) / d_k``, so one threshold q calibrates the whole product exactly
+    (``score ≤ q`` ⇔ every block score ``s_k ≤ m_k + d_k q``). The normalisation (m_k, d_k) is a
+    running mean and standard deviation of each block's score, updated from *training* batches
+    only (in ``pred_loss`` while the module is in training mode, like batch-norm statistics) and
+    frozen in evaluation mode, so calibration data never shape the score.
+    """
+
+    kind = "product"
+
+    def __init__(self, backbone: nn.Module, feat_dim: int, parts: Sequence[SetPredictor],
+                 momentum: float = 0.1) -> None:
+        parts = list(parts)
+        if not parts:
+            raise ValueError("parts must list at least one set predictor")
+        for p in parts:
+            if not isinstance(p, SetPredictor):
+                raise TypeError(f"parts must be SetPredictors, got {type(p).__name__}")
+            if p.feat_dim != feat_dim:
+                raise ValueError(f"every part must take feat_dim={feat_dim} features, got "
+                                 f"{p.feat_dim} ({type(p).__name__})")
+        if not 0 < momentum <= 1:
+            raise ValueError(f"momentum must lie in (0, 1], got {momentum}")
+        super().__init__(backbone, feat_dim, sum(p.n for p in parts))
+        self.parts = nn.ModuleList(parts)
+        self.offsets = np.cumsum([0] + [p.n for p in parts]).tolist()
+        self.momentum = float(momentum)
+        self.register_buffer("score_shift", torch.zeros(len(parts)))
+        self.register_buffer("score_scale", torch.ones(len(parts)))
+        self.register_buffer("score_seen", torch.zeros((), dtype=torch.long))
+
+    @classmethod
+    def build(cls, backbone: nn.Module, feat_dim: int,
+              parts: Sequence[tuple[type[SetPredictor], int, dict]]) -> ProductPredictor:
+        """``parts``: ``(predictor class, block size, keyword arguments)`` per block."""
+        made = [k(nn.Identity(), feat_dim, n, **kw) for k, n, kw in parts]
+        return cls(backbone, feat_dim, made)
+
+    def _blocks(self, y: torch.Tensor) -> list[torch.Tensor]:
+        if y.shape[-1] != self.n:
+            raise ValueError(f"y must have {self.n} columns, got shape {tuple(y.shape)}")
+        return [y[..., a:b] for a, b in zip(self.offsets[:-1], self.offsets[1:], strict=True)]
+
+    def block_scores(self, x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
+        """Raw block scores (B, n_parts), before normalisation."""
+        f = self.features(x)
+        return torch.stack([p.score(f, yb) for p, yb in zip(self.parts, self._blocks(y),
+                                                            strict=True)], dim=-1)
+
+    def score(self, x, y):
+        s = self.block_scores(x, y)
+        return ((s - self.score_shift) / self.score_scale).amax(-1)
+
+    @torch.no_grad()
+    def _update_stats(self, s: torch.Tensor) -> None:
+        mean, std = s.mean(0), s.std(0).clamp_min(1e-6) if s.shape[0] > 1 else torch.ones_like(s[0])
+        m = 1.0 if int(self.score_seen) == 0 else self.momentum
+        self.score_shift.mul_(1 - m).add_(m * mean)
+        self.score_scale.mul_(1 - m).add_(m * std)
+        self.score_seen += 1
+
+    def pred_loss(self, x, y):
+        f = self.features(x)
+        blocks = self._blocks(y)
+        if self.training:
+            self._update_stats(torch.stack([p.score(f.detach(), yb) for p, yb in
+                                            zip(self.parts, blocks, strict=True)], dim=-1))
+        return sum(p.pred_loss(f, yb) for p, yb in zip(self.parts, blocks, strict=True))
+
+    def point(self, x):
+        f = self.features(x)
+        return torch.cat([p.point(f) for p in self.parts], dim=-1)
+
+    def block_thresholds(self, q: torch.Tensor | float) -> list[torch.Tensor]:
+        """Each block's threshold ``m_k + d_k q`` for the product threshold ``q``."""
+        q = torch.as_tensor(q, dtype=self.score_shift.dtype)
+        return [self.score_shift[k] + self.score_scale[k] * q for k in range(len(self.parts))]
+
+    def set_params(self, x, q):
+        f = self.features(x)
+        out: list[torch.Tensor] = []
+        for p, qk in zip(self.parts, self.block_thresholds(q), strict=True):
+            out += list(p.set_params(f, qk))
+        return tuple(out)
+
+    def make_set(self) -> ProductSet:
+        return ProductSet([p.make_set() for p in self.parts])
+
+    def at_level(self, alpha: float) -> ProductPredictor:
+        """``self``, or a view whose parts are their views at level α (parameters shared)."""
+        views = [p.at_level(alpha) for p in self.parts]
+        if all(v is p for v, p in zip(views, self.parts, strict=True)):
+            return self
+        view = copy.copy(self)
+        view._modules = dict(self._modules)
+        view._modules["parts"] = nn.ModuleList(views)
+        return view
 
 
 PREDICTORS: dict[str, type[SetPredictor]] = {

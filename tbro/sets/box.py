@@ -24,6 +24,10 @@ class BoxSet(UncertaintySet):
         return [self.center, self.radius]
 
     def support(self, z: cp.Expression) -> tuple[cp.Expression, list[cp.Constraint]]:
+        if not z.variables() and not z.parameters():
+            # a constant direction (uncertain data with a fixed coefficient, e.g. a load in a
+            # voltage row): |z| is a number, so no auxiliary variables are needed
+            return self.center @ z + self.radius @ np.abs(np.asarray(z.value, dtype=float)), []
         # ρᵀ|z| as ρᵀt with t ≥ ±z: exact because ρ ≥ 0 and the expression is minimised.
         t = cp.Variable(z.shape, name="box_abs")
         return self.center @ z + self.radius @ t, [t >= z, t >= -z]
