@@ -59,15 +59,20 @@ from __future__ import annotations
 
 import functools
 import os
+import warnings
 from dataclasses import dataclass
 from datetime import timedelta, timezone
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import pandas as pd
 from pandas.tseries.holiday import USFederalHolidayCalendar
 
 from tbro.data import Standardizer
+
+if TYPE_CHECKING:
+    from tbro.data import AffineMap
 
 T = 24
 """Hours per day."""
@@ -179,9 +184,11 @@ def pv_factor_by_hour_of_year() -> np.ndarray:
     if len(tmy) != 8760:
         raise ValueError(f"{data}: expected 8760 hourly rows, got {len(tmy)}")
     mid = tmy.index - pd.Timedelta(minutes=30)  # centre of the hour each row integrates
-    sp = pvlib.solarposition.get_solarposition(mid, meta["latitude"], meta["longitude"],
-                                               altitude=meta["altitude"])
-    dni_extra = pvlib.irradiance.get_extra_radiation(mid)
+    with warnings.catch_warnings():  # pvlib 0.16.1 calls pandas' deprecated .dayofyear
+        warnings.filterwarnings("ignore", message=".*dayofyear is deprecated")
+        sp = pvlib.solarposition.get_solarposition(mid, meta["latitude"], meta["longitude"],
+                                                   altitude=meta["altitude"])
+        dni_extra = pvlib.irradiance.get_extra_radiation(mid)
     airmass = pvlib.atmosphere.get_relative_airmass(sp["apparent_zenith"])
     poa = pvlib.irradiance.get_total_irradiance(
         PV_TILT_DEG, PV_AZIMUTH_DEG, sp["apparent_zenith"], sp["azimuth"],
@@ -211,7 +218,7 @@ def tmy_day_index(dates: pd.DatetimeIndex | np.ndarray) -> np.ndarray:
     month, dom = d.month.to_numpy(), d.day.to_numpy()
     dom = np.where((month == 2) & (dom == 29), 28, dom)
     ref = pd.to_datetime({"year": np.full(len(d), 2021), "month": month, "day": dom})
-    return ref.dt.dayofyear.to_numpy() - 1
+    return ref.dt.day_of_year.to_numpy() - 1
 
 
 @dataclass(frozen=True)
@@ -293,11 +300,11 @@ def build_daily(
     tgt = slice(N_LAG_DAYS, None)
     target_days = days[tgt]
     lags = [full[N_LAG_DAYS - lag : N_LAG_DAYS - lag + n] for lag in range(1, N_LAG_DAYS + 1)]
-    dow = np.eye(7)[target_days.dayofweek.to_numpy()]
+    dow = np.eye(7)[target_days.day_of_week.to_numpy()]
     naive = target_days.tz_localize(None)
     hol = USFederalHolidayCalendar().holidays(start=naive.min(), end=naive.max())
     holiday = naive.isin(hol).astype(float)[:, None]
-    doy = target_days.dayofyear.to_numpy()
+    doy = target_days.day_of_year.to_numpy()
     angle = 2.0 * np.pi * doy / 365.25
     X = np.concatenate(
         [*lags, temp[tgt], temp[N_LAG_DAYS - 1 : N_LAG_DAYS - 1 + n], dow, holiday,
@@ -373,7 +380,8 @@ class Standardiser:
     def x_std(self, X: np.ndarray) -> np.ndarray:
         return self.x.transform(X)
 
-    def target_map(self):  # -> tbro.data.AffineMap (torch), for DataSplits.target_map
+    def target_map(self) -> AffineMap:
+        """The same map as a torch :class:`tbro.data.AffineMap` (for ``DataSplits.target_map``)."""
         from tbro.data import AffineMap
 
         return AffineMap(self.y_shift.copy(), self.y_scale.copy())
