@@ -29,10 +29,10 @@ LinDistFlow (:func:`lindistflow`): ``w_j = w_i - M_P(z_ij) P_ij - M_Q(z_ij) Q_ij
 the impedance rows/columns of absent phases are zero). The regulator is an ideal transformer: it has
 zero impedance, multiplies the squared voltage by ``ratio^2`` (``w_RG60 = ratio^2 w_650``, so ``w_src``
 carries ``ratio^2`` to every bus downstream), and the drops downstream are NOT rescaled by ratio^2
-(they are already in per unit of the downstream voltage). With ``tap_coupling=True`` (the default)
-the 120-degree coupling matrix gamma downstream of the regulator uses the unequal per-phase tap
-magnitudes, ``gamma_phi,psi * a_phi / a_psi``, i.e. ``M_P -> D M_P D^-1`` with ``D = diag(a)``: this is
-the same linearisation around the no-load voltages ``V_phi = a_phi e^{-j 2 pi phi / 3}``. XFM-1 is a
+(they are already in per unit of the downstream voltage), and gamma stays the balanced 120-degree
+coupling. ``tap_coupling=True`` instead uses the unequal tap magnitudes in gamma downstream of the
+regulator, ``gamma_phi,psi * a_phi / a_psi`` (``M_P -> D M_P D^-1``, ``D = diag(a)``); against OpenDSS it
+is slightly worse on IEEE-13 (max error 0.0194 vs 0.0183 p.u.), so it is off by default. XFM-1 is a
 series impedance ``(R + jX) * S_base,phase / (kVA / 3)`` on its phases with per-unit voltages on each
 side; the switch is its 1e-4 ohm. Line shunt susceptance is left out of LinDistFlow (at most ~15 var per
 phase per line at 4.16 kV, except the 500 ft cable 606: ~1.7 kvar) but is in the OpenDSS model.
@@ -239,7 +239,7 @@ class Network:
     capacitors: tuple[Capacitor, ...] = ()
     v_source_pu: float = 1.0
     frequency_hz: float = 60.0
-    published_voltages: dict[str, tuple[float | None, float | None, float | None]] = field(default_factory=dict)
+    published_voltages: dict[str, tuple[float | None, ...]] = field(default_factory=dict)
     published_source: str = ""
     source: str = ""
     notes: str = ""
@@ -271,7 +271,9 @@ class Network:
         for kind, ph, br in self._branches():
             have = bus_phases.get(br.from_bus)
             if have is None:
-                raise ValueError(f"{kind}[{br.name!r}].from_bus: bus {br.from_bus!r} is not connected to the source")
+                raise ValueError(
+                    f"{kind}[{br.name!r}].from_bus: bus {br.from_bus!r} is not connected to the source"
+                )
             if not set(ph) <= set(have):
                 raise ValueError(
                     f"{kind}[{br.name!r}]: phases {_letters(ph)} not all present on bus {br.from_bus!r} "
@@ -309,7 +311,9 @@ class Network:
             self._check_on_bus(f"capacitors[{i}]", c.bus, bus_phases)
             for k in range(3):
                 if c.kvar[k] != 0 and k not in bus_phases[c.bus]:
-                    raise ValueError(f"capacitors[{i}].kvar: phase {PHASE_LETTERS[k]} not present on bus {c.bus!r}")
+                    raise ValueError(
+                        f"capacitors[{i}].kvar: phase {PHASE_LETTERS[k]} not present on bus {c.bus!r}"
+                    )
         for i, b in enumerate(self.batteries):
             where = f"batteries[{i}]"
             self._check_on_bus(where, b.bus, bus_phases, b.phases)
@@ -584,7 +588,8 @@ class Network:
         for i, s in enumerate(items("switches")):
             w = f"switches[{i}]"
             switches.append(Switch(
-                name=str(req(s, "name", w)), from_bus=str(req(s, "from_bus", w)), to_bus=str(req(s, "to_bus", w)),
+                name=str(req(s, "name", w)), from_bus=str(req(s, "from_bus", w)),
+                to_bus=str(req(s, "to_bus", w)),
                 phases=_phases(req(s, "phases", w), f"{w}.phases"),
                 r_ohm=_finite(s.get("r_ohm", 1e-4), f"{w}.r_ohm", positive=True),
             ))
@@ -595,14 +600,16 @@ class Network:
             if any(t <= 0 for t in taps):
                 raise ValueError(f"{w}.taps: must be > 0, got {taps}")
             regulators.append(Regulator(
-                name=str(req(r, "name", w)), from_bus=str(req(r, "from_bus", w)), to_bus=str(req(r, "to_bus", w)),
+                name=str(req(r, "name", w)), from_bus=str(req(r, "from_bus", w)),
+                to_bus=str(req(r, "to_bus", w)),
                 phases=_phases(req(r, "phases", w), f"{w}.phases"), taps=taps,
             ))
         transformers = []
         for i, t in enumerate(items("transformers")):
             w = f"transformers[{i}]"
             transformers.append(Transformer(
-                name=str(req(t, "name", w)), from_bus=str(req(t, "from_bus", w)), to_bus=str(req(t, "to_bus", w)),
+                name=str(req(t, "name", w)), from_bus=str(req(t, "from_bus", w)),
+                to_bus=str(req(t, "to_bus", w)),
                 phases=_phases(req(t, "phases", w), f"{w}.phases"),
                 kva=_finite(req(t, "kva", w), f"{w}.kva", positive=True),
                 kv_from=_finite(req(t, "kv_from", w), f"{w}.kv_from", positive=True),
@@ -638,9 +645,9 @@ class Network:
         pv = []
         for i, p in enumerate(items("pv")):
             w = f"pv[{i}]"
+            kw = _finite(req(p, "kw_peak_per_phase", w), f"{w}.kw_peak_per_phase", nonneg=True)
             pv.append(PVSpec(bus=str(req(p, "bus", w)), phases=_phases(req(p, "phases", w), f"{w}.phases"),
-                             kw_peak_per_phase=_finite(req(p, "kw_peak_per_phase", w), f"{w}.kw_peak_per_phase",
-                                                       nonneg=True)))
+                             kw_peak_per_phase=kw))
         pub = d.get("published_voltages", {}) or {}
         pub_vals = {}
         for bus, vals in (pub.get("values", {}) or {}).items():
@@ -699,7 +706,7 @@ class LinearFlow:
         return self.w_src + p @ self.R.T + q @ self.X.T
 
 
-def lindistflow(net: Network, *, tap_coupling: bool = True) -> LinearFlow:
+def lindistflow(net: Network, *, tap_coupling: bool = False) -> LinearFlow:
     """The lossless 3-phase LinDistFlow of ``net`` (see the module docstring for the regulator)."""
     idx = net.row_index()
     n = len(net.rows)
