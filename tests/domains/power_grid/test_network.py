@@ -72,10 +72,11 @@ def test_bad_input_names_the_field(raw, tmp_path, edit, field):
 def test_lindistflow_reduces_to_the_7_node_feeder():
     """The general builder on feeder.py's 7-node case gives feeder.LinDistFlow's R and X."""
     f = default_feeder()
+    code = f.line_codes["601"]
     d = {
         "name": "seven", "source_bus": "n0", "v_min": 0.95, "v_max": 1.05, "s_base_mva": 1.0,
         "bus_kv_ll": {f"n{j}": 4.16 for j in range(f.n_nodes)},
-        "line_configs": {"601": {"phases": "abc", "r": f.line_codes["601"]["r"], "x": f.line_codes["601"]["x"]}},
+        "line_configs": {"601": {"phases": "abc", "r": code["r"], "x": code["x"]}},
         "lines": [
             {"name": f"l{ln.child}", "from_bus": f"n{ln.parent}", "to_bus": f"n{ln.child}", "config": "601",
              "length_ft": ln.length_ft}
