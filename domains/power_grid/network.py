@@ -11,14 +11,19 @@ the switch 671-692 (1e-4 ohm), the regulator 650-RG60 with the published taps fi
 
 Case-study devices (stored in the same JSON; the scan that chose them is in ``feeders/README.md``):
 
-* voltage limits ``v_min = 0.95``, ``v_max = 1.07`` p.u. (see the README for why: with the published taps
-  fixed, the regulator output itself sits at 1.0625 / 1.05 / 1.06875, so any v_max below 1.06875 would be
-  violated at RG60 whatever the batteries do);
-* rooftop PV (kW peak per phase): 675 a/b/c 250, 680 a/b/c 250, 692 a/b/c 100, 646 b/c 100, 611 c 100,
-  652 a 100, 634 a/b/c 50;
-* 3-phase batteries with equal per-phase power and one state of charge per unit (eta_c = eta_d = 0.95,
-  SOC window 10-90 %, start = end 50 %): 675 (450 kW = 0.15 p.u./phase, 1.8 MWh) and
-  680 (450 kW, 1.8 MWh).
+* voltage limits ``v_min = 0.95`` (ANSI C84.1 Range A, lower) and ``v_max = 1.07`` p.u.: with the
+  published taps fixed the regulator output itself sits at 1.0625 / 1.05 / 1.06875, which no device
+  downstream can change, so v_max must be at least 1.06875; 1.07 is the smallest round value above it;
+* rooftop PV at unity power factor (kW peak per phase): 675 abc 300, 680 abc 300, 692 abc 150,
+  646 bc 100, 611 c 150, 652 a 100, 634 abc 50 (2.85 MW against 3.47 MW of nominal load);
+* batteries with equal per-phase power over their phases and one state of charge per unit
+  (eta_c = eta_d = 0.95, SOC window 10-90 %, start = end 50 %): 675 abc 450 kW (0.15 p.u./phase) /
+  1.8 MWh, 680 abc 450 kW / 1.8 MWh, 611 c 100 kW (0.1 p.u.) / 0.4 MWh.
+
+Over load scaling 0.4-1.3 and PV 0-1 (OpenDSS), without batteries: no PV keeps loads 0.4-1.1 within the
+limits; full PV at loads <= 0.6 lifts 611 c / 675 b above 1.07 (1.090 at load 0.4) and evening peaks of
+1.2-1.3 pull 611 c to 0.946 / 0.931; the batteries at full charge / discharge move the worst voltage by
+0.014 / 0.023 p.u.
 
 Conventions (``reference/power_grid.md`` sections 1-2): edges are oriented parent -> child, injections
 are positive into the network, powers are per unit of ``s_base_mva`` per phase (1 MVA), voltages are per
@@ -32,10 +37,15 @@ carries ``ratio^2`` to every bus downstream), and the drops downstream are NOT r
 (they are already in per unit of the downstream voltage), and gamma stays the balanced 120-degree
 coupling. ``tap_coupling=True`` instead uses the unequal tap magnitudes in gamma downstream of the
 regulator, ``gamma_phi,psi * a_phi / a_psi`` (``M_P -> D M_P D^-1``, ``D = diag(a)``); against OpenDSS it
-is slightly worse on IEEE-13 (max error 0.0194 vs 0.0183 p.u.), so it is off by default. XFM-1 is a
+is slightly worse on IEEE-13 (max error over the study box +0.0244 / -0.0063 vs +0.0233 / -0.0054 p.u.;
+vs the published case 0.0084 vs 0.0078), so it is off by default. XFM-1 is a
 series impedance ``(R + jX) * S_base,phase / (kVA / 3)`` on its phases with per-unit voltages on each
-side; the switch is its 1e-4 ohm. Line shunt susceptance is left out of LinDistFlow (at most ~15 var per
-phase per line at 4.16 kV, except the 500 ft cable 606: ~1.7 kvar) but is in the OpenDSS model.
+side; the switch is its 1e-4 ohm. Line shunt susceptance is left out of LinDistFlow (B V^2 is at most
+~55 var per phase per segment here, the 500 ft cable 606) but is in the OpenDSS model.
+
+Accuracy (measured, see ``tests/domains/power_grid/test_opendss.py`` and ``feeders/README.md``): against
+the published voltages 0.0078 p.u.; against OpenDSS over the study box (load 0.4-1.3, PV 0-1, batteries
++-p_max) v_lin - v_dss lies in [-0.0054, +0.0233], optimistic (too high) at low voltages, growing with load.
 """
 
 from __future__ import annotations
