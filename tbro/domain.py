@@ -241,7 +241,15 @@ class SupervisedDomain(Domain):
                           lambda y, res, x: self.task_loss(y, res, x, splits),
                           target_map=splits.target_map,
                           objective=lambda res: self.objective_value(res, splits),
+                          metrics=lambda y, res, x: self.decision_metrics(y, res, x, splits),
                           **self.layer_options)
+
+    def decision_metrics(self, y: torch.Tensor, result: LayerResult, x: torch.Tensor,
+                         splits: DataSplits) -> dict[str, torch.Tensor]:
+        """Per-member figures of the decisions beyond the task loss, name -> (B,) (override;
+        default none). The runner averages them into each row as ``extra_<name>`` and keeps them
+        per member in the loss files, so they get paired statistics like the loss."""
+        return {}
 
     def objective_value(self, result: LayerResult, splits: DataSplits) -> torch.Tensor:
         """The decision problem's optimal value in the task loss's units (override where the

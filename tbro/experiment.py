@@ -204,13 +204,17 @@ def cell_job(spec: DomainSpec | None, domain: SupervisedDomain | None, cell: Cel
             atomic_torch_save(model.state_dict(), models / f"{cell.model_stem}.pt")
             selection = {"extra_selected_lr": chosen.lr, "extra_selected_w_pred": chosen.w_pred,
                          "val_task_loss": best_val, "candidates": len(candidates)}
+    members: dict[str, torch.Tensor] = {}
     m, losses = evaluate_with_losses(
         model, task, splits, cell.alpha, decision=decision,
-        online={"gamma": dom.config.online_gamma, "window": dom.config.online_window})
+        online={"gamma": dom.config.online_gamma, "window": dom.config.online_window},
+        members=members)
     m.update(dom.extra_metrics(cell.set, model, splits, cell.alpha, task))
     m.update(selection)
     atomic_write_csv(loss_file(Path(run_dir), cell.method, cell.set, cell.alpha, cell.seed),
-                     [{"index": i, "loss": float(v)} for i, v in enumerate(losses.tolist())])
+                     [{"index": i, "loss": float(v),
+                       **{k: float(col[i]) for k, col in members.items()}}
+                      for i, v in enumerate(losses.tolist())])
     prov = provenance({"domain": dom.name, **to_dict(dom.config)})
     row = {"seed": cell.seed, "set": cell.set, "method": cell.method, "alpha": cell.alpha, **m,
            **prov}

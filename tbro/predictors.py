@@ -80,15 +80,38 @@ def _per_member(q: torch.Tensor | float, like: torch.Tensor) -> torch.Tensor | f
 
 
 class BoxPredictor(SetPredictor):
-    """Centre + non-negative radius; score = normalised residual; set = box (c, q·r)."""
+    """Centre + non-negative radius; score = normalised residual; set = box (c, q·r).
+
+    ``lower`` / ``upper``: known bounds of the data (per coordinate, predictor units; e.g. PV
+    output is 0 at night). The set is then ``{y : score ≤ q} ∩ [lower, upper]`` — the box clipped
+    to the bounds, exactly; since the data always lie within their bounds, coverage is unchanged.
+    """
 
     kind = "box"
 
-    def __init__(self, backbone: nn.Module, feat_dim: int, n: int, min_radius: float = 1e-3):
+    def __init__(self, backbone: nn.Module, feat_dim: int, n: int, min_radius: float = 1e-3,
+                 lower: np.ndarray | float | None = None,
+                 upper: np.ndarray | float | None = None) -> None:
         super().__init__(backbone, feat_dim, n)
         self.center = nn.Linear(feat_dim, n)
         self.radius = nn.Linear(feat_dim, n)
         self.min_radius = float(min_radius)
+        lo = -np.inf if lower is None else lower
+        hi = np.inf if upper is None else upper
+        lo, hi = (np.broadcast_to(np.asarray(a, float), (n,)).copy() for a in (lo, hi))
+        if (lo > hi).any():
+            raise ValueError("BoxPredictor: lower must not exceed upper")
+        self.register_buffer("lower", torch.as_tensor(lo), persistent=False)
+        self.register_buffer("upper", torch.as_tensor(hi), persistent=False)
+
+    def _clip(self, c: torch.Tensor, r: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """The box (c, r) intersected with [lower, upper], as (centre, radius)."""
+        if not (torch.isfinite(self.lower).any() or torch.isfinite(self.upper).any()):
+            return c, r
+        lo = torch.maximum(c - r, self.lower.to(c.dtype))
+        hi = torch.minimum(c + r, self.upper.to(c.dtype))
+        hi = torch.maximum(hi, lo)  # an empty intersection keeps one point, at the bound
+        return (lo + hi) / 2, (hi - lo) / 2
 
     def heads(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Centre (B, n) and radius (B, n) of the unit box, before calibration scales it."""
@@ -109,7 +132,7 @@ class BoxPredictor(SetPredictor):
     def set_params(self, x, q):
         c, r = self.heads(x)
         q = _per_member(q, r)
-        return c, r * q
+        return self._clip(c, r * q)
 
     def make_set(self) -> BoxSet:
         return BoxSet(self.n)
@@ -134,7 +157,7 @@ class AdditiveBoxPredictor(BoxPredictor):
     def set_params(self, x, q):
         c, r = self.heads(x)
         q = _per_member(q, r)
-        return c, F.relu(r + q)
+        return self._clip(c, F.relu(r + q))
 
 
 def pinball_loss(y: torch.Tensor, pred: torch.Tensor, tau: float) -> torch.Tensor:
@@ -443,11 +466,14 @@ class ProductPredictor(SetPredictor):
 
     @torch.no_grad()
     def _update_stats(self, s: torch.Tensor) -> None:
-        mean, std = s.mean(0), s.std(0).clamp_min(1e-6) if s.shape[0] > 1 else torch.ones_like(s[0])
+        mean = s.mean(0)
+        std = s.std(0).clamp_min(1e-6) if s.shape[0] > 1 else torch.ones_like(mean)
         m = 1.0 if int(self.score_seen) == 0 else self.momentum
-        self.score_shift.mul_(1 - m).add_(m * mean)
-        self.score_scale.mul_(1 - m).add_(m * std)
-        self.score_seen += 1
+        # out of place: a score computed earlier in the same step (E2E's threshold) keeps the
+        # statistics it was computed with for its backward pass
+        self.score_shift = (1 - m) * self.score_shift + m * mean
+        self.score_scale = (1 - m) * self.score_scale + m * std
+        self.score_seen = self.score_seen + 1
 
     def pred_loss(self, x, y):
         f = self.features(x)

@@ -155,7 +155,7 @@ def block_bootstrap_ci(diffs: np.ndarray, block: int = 7, n_boot: int = 2000, le
 
 
 def paired_differences(run_dir: Path, results: pd.DataFrame, baseline: str = "eto",
-                       block: int = 7, scale: float = 1.0) -> pd.DataFrame:
+                       block: int = 7, scale: float = 1.0, column: str = "loss") -> pd.DataFrame:
     """Per (set, α, method): the paired difference of realised loss against ``baseline`` on the
     same test members (method − baseline; negative = the method is better).
 
@@ -166,7 +166,8 @@ def paired_differences(run_dir: Path, results: pd.DataFrame, baseline: str = "et
     interval treating members as independent, for reference; ``better``: share of (member, seed)
     pairs where the method's loss is lower. Members are paired by position, so every seed must
     have the same test members in the same order (true for chronological splits). Losses are
-    multiplied by ``scale`` (e.g. a domain's task-loss unit in dollars).
+    multiplied by ``scale`` (e.g. a domain's task-loss unit in dollars). ``column``: which
+    per-member column of the loss files to compare (``loss``, or a domain's decision metric).
     """
     rows = []
     if results.empty:
@@ -179,8 +180,10 @@ def paired_differences(run_dir: Path, results: pd.DataFrame, baseline: str = "et
                 fm = loss_file(run_dir, method, kind, alpha, seed)
                 fb = loss_file(run_dir, baseline, kind, alpha, seed)
                 if fm.exists() and fb.exists():
-                    lm = pd.read_csv(fm)["loss"].to_numpy()
-                    lb = pd.read_csv(fb)["loss"].to_numpy()
+                    dm, db = pd.read_csv(fm), pd.read_csv(fb)
+                    if column not in dm or column not in db:
+                        continue
+                    lm, lb = dm[column].to_numpy(), db[column].to_numpy()
                     if len(lm) == len(lb):
                         cols.append(scale * (lm - lb))
             if not cols or len({len(c) for c in cols}) != 1:

@@ -106,23 +106,138 @@ def _check_affine_occurrence(term: Expression, u: cp.Parameter, where: str) -> N
             f"non-linearly; it must enter affinely")
 
 
-def linear_coefficient(term: Expression, u: cp.Parameter) -> tuple[Expression, Expression]:
-    """For a scalar term ``T(x, u) = T(x, 0) + z(x)ᵀu`` return ``(z(x), T(x, 0))``."""
+def _is_const_zero(e: Expression) -> bool:
+    return isinstance(e, cp.Constant) and not np.any(np.asarray(e.value))
+
+
+def fold(expr: Expression) -> Expression:
+    """``expr`` with variable- and parameter-free parts evaluated and products by an all-zero
+    constant removed (the same function, fewer nodes). Substituting a unit vector for the
+    uncertain parameter leaves terms such as ``0 @ x``; folding makes the coefficient of a
+    coordinate that does not multiply ``x`` a plain number, and one that is identically zero a
+    zero, so that sets can drop it (see :class:`tbro.ProductSet`)."""
+    if not expr.variables() and not expr.parameters():
+        return cp.Constant(np.asarray(expr.value, dtype=float).reshape(expr.shape))
+    if isinstance(expr, AddExpression):
+        args = [fold(a) for a in expr.args]
+        keep = [a for a in args if not _is_const_zero(a)]
+        if not keep:
+            return cp.Constant(np.zeros(expr.shape))
+        out = keep[0]
+        for a in keep[1:]:
+            out = out + a
+        return out if out.shape == expr.shape else expr
+    if isinstance(expr, NegExpression):
+        a = fold(expr.args[0])
+        return cp.Constant(np.zeros(expr.shape)) if _is_const_zero(a) else -a
+    if isinstance(expr, (MulExpression, multiply)) and len(expr.args) == 2:
+        a, b = (fold(x) for x in expr.args)
+        if _is_const_zero(a) or _is_const_zero(b):
+            return cp.Constant(np.zeros(expr.shape))
+        return expr
+    return expr
+
+
+def coefficient_rows(term: Expression, u: cp.Parameter) -> list[Expression]:
+    """The coefficient of each coordinate of ``u`` in the scalar affine term ``T(x, u)``, as
+    folded scalar expressions (numbers where they do not depend on ``x``)."""
     n = u.size
-    if isinstance(term, MulExpression) and len(term.args) == 2:
-        a, b = term.args
-        if a is u and not _contains(b, u) and b.ndim == 1:
-            return b, cp.Constant(0.0)
-        if b is u and not _contains(a, u) and a.ndim == 1:
-            return a, cp.Constant(0.0)
+    others = [p for p in term.parameters() if p.id != u.id]
+    if not term.variables() and not others:
+        # affine in u alone: the coefficients are numbers, read off by evaluation
+        saved = u.value
+        try:
+            u.value = np.zeros(u.shape)
+            base = float(term.value)
+            out = []
+            for i in range(n):
+                e = np.zeros(n)
+                e[i] = 1.0
+                u.value = e.reshape(u.shape)
+                out.append(cp.Constant(float(term.value) - base))
+        finally:
+            if saved is not None:
+                u.value = saved
+        return out
     zero = cp.Constant(np.zeros(u.shape))
     base = substitute(term, {u.id: zero})
     rows = []
     for i in range(n):
         e = np.zeros(n)
         e[i] = 1.0
-        rows.append(substitute(term, {u.id: cp.Constant(e.reshape(u.shape))}) - base)
-    return cp.hstack(rows), base
+        rows.append(fold(substitute(term, {u.id: cp.Constant(e.reshape(u.shape))}) - base))
+    return rows
+
+
+def _direct_coefficient(term: Expression, u: cp.Parameter) -> Expression | None:
+    """``b`` when the term is literally ``u @ b`` or ``b @ u`` (no expansion needed), else None."""
+    if isinstance(term, MulExpression) and len(term.args) == 2:
+        a, b = term.args
+        if a is u and not _contains(b, u) and b.ndim == 1:
+            return b
+        if b is u and not _contains(a, u) and a.ndim == 1:
+            return a
+    return None
+
+
+def linear_coefficient(term: Expression, u: cp.Parameter) -> tuple[Expression, Expression]:
+    """For a scalar term ``T(x, u) = T(x, 0) + z(x)ᵀu`` return ``(z(x), T(x, 0))``."""
+    direct = _direct_coefficient(term, u)
+    if direct is not None:
+        return direct, cp.Constant(0.0)
+    base = fold(substitute(term, {u.id: cp.Constant(np.zeros(u.shape))}))
+    return stack_rows(coefficient_rows(term, u)), base
+
+
+def stack_rows(rows: list[Expression]) -> Expression:
+    """One vector from scalar coefficient rows: a constant array when every row is a number."""
+    if all(isinstance(r, cp.Constant) for r in rows):
+        return cp.Constant(np.array([float(np.asarray(r.value).ravel()[0]) for r in rows]))
+    return cp.hstack(rows)
+
+
+def _data_only(term: Expression, u: cp.Parameter) -> bool:
+    """True when ``term`` has no variables and no parameter other than ``u``."""
+    return not term.variables() and all(p.id == u.id for p in term.parameters())
+
+
+def _numeric_coefficients(term: Expression, u: cp.Parameter) -> tuple[np.ndarray, np.ndarray]:
+    """``(base (m,), coefficients (m, n))`` of a term affine in ``u`` alone, by evaluation."""
+    _check_affine_occurrence(term, u, "constraint")
+    n, saved = u.size, u.value
+    try:
+        u.value = np.zeros(u.shape)
+        base = np.asarray(term.value, dtype=float).reshape(-1)
+        coef = np.empty((base.size, n))
+        for i in range(n):
+            e = np.zeros(n)
+            e[i] = 1.0
+            u.value = e.reshape(u.shape)
+            coef[:, i] = np.asarray(term.value, dtype=float).reshape(-1) - base
+    finally:
+        if saved is not None:
+            u.value = saved
+    return base, coef
+
+
+def _sum_rows(zs: list[list[Expression] | np.ndarray]) -> Expression:
+    """Coordinate-wise sum of several terms' coefficient rows (expression rows or numeric
+    vectors), folded, as one vector."""
+    numbers = [z for z in zs if isinstance(z, np.ndarray)]
+    exprs = [z for z in zs if not isinstance(z, np.ndarray)]
+    if not exprs:
+        return cp.Constant(np.sum(numbers, axis=0))
+    if numbers:
+        total = np.sum(numbers, axis=0)
+        exprs = exprs + [[cp.Constant(float(v)) for v in total]]
+    zs = exprs
+    out = []
+    for parts in zip(*zs, strict=True):
+        total = parts[0]
+        for p in parts[1:]:
+            total = total + p
+        out.append(fold(total) if len(parts) > 1 else total)
+    return stack_rows(out)
 
 
 @dataclass
@@ -222,12 +337,23 @@ def _robust_one(problem: cp.Problem, uncertain: cp.Parameter,
         _check_affine_occurrence(term, uncertain, "objective")
         if term.size != 1:
             raise NonAffineUncertaintyError(f"objective term '{term}' is not scalar")
-        z, base = linear_coefficient(term, uncertain)
-        obj_terms.append(base)
-        zs.append(z)
+        direct = _direct_coefficient(term, uncertain)
+        if direct is not None:
+            obj_terms.append(cp.Constant(0.0))
+            zs.append(direct)
+        else:
+            obj_terms.append(fold(substitute(term, {uncertain.id: cp.Constant(
+                np.zeros(uncertain.shape))})))
+            zs.append(coefficient_rows(term, uncertain))
     if zs:
         # one worst case for the whole objective: h(Σ z_j), not Σ h(z_j)
-        h, cons = uset.support(sign * _sum(zs))
+        if len(zs) == 1 and not isinstance(zs[0], list):
+            z = sign * zs[0]
+        else:
+            rows = [[z[i] for i in range(uncertain.size)] if not isinstance(z, list) else z
+                    for z in zs]
+            z = _sum_rows([[fold(sign * r) for r in rs] for rs in rows])
+        h, cons = uset.support(z)
         obj_terms.append(sign * h)
         extra += cons
         count += 1
@@ -253,19 +379,29 @@ def _robust_one(problem: cp.Problem, uncertain: cp.Parameter,
         terms = split_terms(g)
         flat_terms = [cp.reshape(t, (t.size,), order="F") if t.size > 1 else t for t in terms]
         m = max(t.size for t in terms)
+        # terms in the uncertain data alone (a fixed coefficient, e.g. a load in a voltage row):
+        # their base and coefficients are numbers, read off once per term, not once per row
+        numeric = {k: _numeric_coefficients(ft, uncertain) for k, ft in enumerate(flat_terms)
+                   if _contains(ft, uncertain) and _data_only(ft, uncertain)}
         for i in range(m):
             row, zs = [], []
-            for ft in flat_terms:
+            for k, ft in enumerate(flat_terms):
+                if k in numeric:
+                    base, coef = numeric[k]
+                    j = i if ft.size > 1 else 0
+                    row.append(cp.Constant(float(base[j])))
+                    zs.append(coef[j])
+                    continue
                 ti = ft[i] if ft.size > 1 else ft
                 if not _contains(ti, uncertain):
                     row.append(ti)
                     continue
                 _check_affine_occurrence(ti, uncertain, f"constraint '{c}'")
-                z, base = linear_coefficient(ti, uncertain)
-                row.append(base)
-                zs.append(z)
+                row.append(fold(substitute(ti, {uncertain.id: cp.Constant(
+                    np.zeros(uncertain.shape))})))
+                zs.append(coefficient_rows(ti, uncertain))
             if zs:
-                h, cons = uset.support(_sum(zs))
+                h, cons = uset.support(_sum_rows(zs))
                 row.append(h)
                 extra += cons
                 count += 1

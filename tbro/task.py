@@ -68,19 +68,24 @@ class RobustTask:
     decision under the true data ``y`` in the predictor's units. ``target_map``: predictor units ->
     problem units (``None``: the same units). ``objective(result)``: the optimal value of the
     decision problem in the task loss's units (default ``result.value``) — for a robust decision
-    the worst case over the set, the NeuRO paper's reported metric. ``layer_options``: passed to
-    :class:`RobustLayer`.
+    the worst case over the set, the NeuRO paper's reported metric. ``metrics(y, result, x)``:
+    optional per-member figures of a decision beyond its loss (a dict of (B,) tensors, e.g. a
+    domain's constraint violations in a validating simulator), averaged into every evaluation and
+    kept per member for paired statistics. ``layer_options``: passed to :class:`RobustLayer`.
     """
 
     def __init__(self, nominal: Callable[[], NominalProblem],
                  loss: Callable[[torch.Tensor, LayerResult, torch.Tensor], torch.Tensor],
                  target_map: AffineMap | None = None,
                  objective: Callable[[LayerResult], torch.Tensor] | None = None,
+                 metrics: Callable[[torch.Tensor, LayerResult, torch.Tensor],
+                                   dict[str, torch.Tensor]] | None = None,
                  **layer_options: Any) -> None:
         if not callable(nominal) or not callable(loss):
             raise TypeError("nominal and loss must be callables")
         self._nominal, self._loss = nominal, loss
         self._objective = objective
+        self._metrics = metrics
         self.target_map = target_map
         self.layer_options = layer_options
         self._cache: dict[tuple, _Entry] = {}
@@ -178,6 +183,12 @@ class RobustTask:
                   x: torch.Tensor | None = None) -> torch.Tensor:
         """Realised cost (B,) of ``result``'s decisions under the true data ``y`` (predictor units)."""
         return self._loss(y, result, x)
+
+    def decision_metrics(self, y: torch.Tensor, result: LayerResult,
+                         x: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
+        """Per-member figures (name -> (B,)) of ``result``'s decisions under the true data ``y``
+        beyond the loss (none unless ``metrics`` was given)."""
+        return {} if self._metrics is None else dict(self._metrics(y, result, x))
 
     def objective_value(self, result: LayerResult) -> torch.Tensor:
         """The decision problem's optimal value (B,) in the task loss's units."""

@@ -150,10 +150,60 @@ def grid_case(set_kind: str = "box", batch: int = 8, seed: int = 0) -> LayerCase
                      _weights([nominal.x_ch, nominal.x_dis], batch, seed + 1), path)
 
 
+#: a summer weekday on IEEE-13: load factor with an evening peak, clear-sky PV
+LOAD = 0.75 + 0.45 * np.exp(-((_H - 18) ** 2) / 10.0)
+PV_SHAPE = np.clip(np.sin(np.pi * (_H - 6) / 13.0), 0.0, None)
+
+
+REG = 10.0
+
+
+def ieee13_case(set_kind: str = "box", batch: int = 8, seed: int = 0) -> LayerCase:
+    """Robust dispatch on IEEE-13 (price in the objective, load and PV in the voltage rows) over
+    a product set: a box or a PICNN set for the price times a box for load and PV factors."""
+    from tbro_domains.power_grid.network import ieee13, lindistflow
+    from tbro_domains.power_grid.network_dispatch import NetworkDispatchModel
+
+    net = ieee13()
+    m = NetworkDispatchModel(net, lindistflow(net), margin_hi=0.02, margin_lo=0.006,
+                             reg=REG)
+    nominal = m.build()
+    rng = np.random.default_rng(seed)
+    net_center = np.concatenate([LOAD, 0.8 * PV_SHAPE])
+    net_line = (torch.tensor(net_center + 0.02 * rng.normal(size=(batch, 2 * T))),
+                torch.tensor(0.05 + 0.1 * rng.random((batch, 2 * T))))
+    if set_kind == "box":
+        price_set: tbro.UncertaintySet = tbro.BoxSet(T)
+        path = _line((torch.tensor(PRICE + 2.0 * rng.normal(size=(batch, T))),
+                      torch.tensor(3.0 + 3.0 * rng.random((batch, T))), *net_line), rng)
+    else:
+        std = picnn_path(T, batch, seed)
+        net_path = _line(net_line, rng)
+
+        def path(e: Any) -> tuple[torch.Tensor, ...]:  # PICNN over (price - PRICE) / 8
+            A, b = std(e)
+            b = b + torch.einsum("bmn,n->bm", A[..., :T], torch.tensor(PRICE) / 8.0)
+            return (torch.cat([A[..., :T] / 8.0, A[..., T:]], -1), b, *net_path(e))
+
+        A0 = path(0.0)[0]
+        price_set = tbro.PICNNSet(T, A0.shape[1], A0.shape[2] - T, lower=0.0, upper=300.0)
+    uset = tbro.ProductSet([price_set, tbro.BoxSet(2 * T)])
+    inputs = tuple(t.detach() for t in path(0.0))
+    rp = tbro.robust_counterpart(nominal.problem, uncertain=nominal.data, uset=uset)
+
+    def build(**kw: Any) -> tbro.RobustLayer:
+        return tbro.RobustLayer.from_robust(rp, variables=[nominal.x_ch, nominal.x_dis], **kw)
+
+    return LayerCase(f"ieee13_{set_kind}", build, inputs,
+                     _weights([nominal.x_ch, nominal.x_dis], batch, seed + 1), path)
+
+
 CASES: dict[str, Callable[..., LayerCase]] = {
     "storage_box": lambda **k: storage_case("box", **k),
     "storage_ellipsoid": lambda **k: storage_case("ellipsoid", **k),
     "storage_picnn": lambda **k: storage_case("picnn", **k),
     "grid_box": lambda **k: grid_case("box", **k),
     "grid_picnn": lambda **k: grid_case("picnn", **k),
+    "ieee13_box": lambda **k: ieee13_case("box", **k),
+    "ieee13_picnn": lambda **k: ieee13_case("picnn", **k),
 }

@@ -52,3 +52,25 @@ class IrregularLSTM(nn.Module):
                 h, c = h * decay, c * decay
             h, c = self.cell(xt, (h, c))
         return self.out(torch.cat([h, x[:, -1]], dim=-1))
+
+
+class DayAheadMLP(nn.Module):
+    """MLP over one day-ahead feature vector (B, F) -> (B, feat_dim) features (ReLU, dropout-free).
+
+    The power-grid case study's features are already a fixed-length summary of the past (lagged
+    profiles, temperature, calendar), so no recurrence is needed.
+    """
+
+    def __init__(self, n_features: int, hidden: int = 64, feat_dim: int = 32) -> None:
+        super().__init__()
+        if n_features < 1 or hidden < 1 or feat_dim < 1:
+            raise ValueError(f"n_features, hidden and feat_dim must be >= 1, got {n_features}, "
+                             f"{hidden}, {feat_dim}")
+        self.n_features, self.feat_dim = n_features, feat_dim
+        self.net = nn.Sequential(nn.Linear(n_features, hidden), nn.ReLU(),
+                                 nn.Linear(hidden, feat_dim), nn.ReLU())
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if x.ndim != 2 or x.shape[-1] != self.n_features:
+            raise ValueError(f"x must have shape (B, {self.n_features}), got {tuple(x.shape)}")
+        return self.net(x)

@@ -212,11 +212,27 @@ def pv_factor_by_hour_of_year() -> np.ndarray:
     return out
 
 
-def tmy_day_index(dates: pd.DatetimeIndex | np.ndarray) -> np.ndarray:
-    """0-based day of a 365-day (TMY) year for each calendar date; Feb 29 maps to Feb 28."""
+#: the first year of the PJM file; year k after it rotates the TMY days of each month by 7k
+TMY_ROTATION_BASE_YEAR = 2011
+
+
+def tmy_day_index(dates: pd.DatetimeIndex | np.ndarray, rotate: bool = True) -> np.ndarray:
+    """0-based day of a 365-day (TMY) year for each calendar date; Feb 29 maps to Feb 28.
+
+    The TMY is one typical year, so without care every year of the PJM file would see the same PV
+    on the same calendar day, and a test day's PV would be a training day's PV exactly one year
+    before. ``rotate``: in year ``2011 + k`` the days of each month are rotated by ``7k`` (mod the
+    month's length) — the same month (season) and the same day-to-day persistence within it, but
+    a different typical day on each date of each year.
+    """
     d = pd.DatetimeIndex(dates)
     month, dom = d.month.to_numpy(), d.day.to_numpy()
     dom = np.where((month == 2) & (dom == 29), 28, dom)
+    if rotate:
+        length = pd.to_datetime({"year": np.full(len(d), 2021), "month": month,
+                                 "day": np.ones(len(d), int)}).dt.days_in_month.to_numpy()
+        shift = 7 * (d.year.to_numpy() - TMY_ROTATION_BASE_YEAR)
+        dom = (dom - 1 + shift) % length + 1
     ref = pd.to_datetime({"year": np.full(len(d), 2021), "month": month, "day": dom})
     return ref.dt.day_of_year.to_numpy() - 1
 

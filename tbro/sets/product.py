@@ -14,6 +14,7 @@ from collections.abc import Sequence
 import cvxpy as cp
 import numpy as np
 import torch
+from cvxpy.atoms.affine.hstack import Hstack
 
 from tbro.sets.base import UncertaintySet
 
@@ -23,6 +24,19 @@ def _is_zero(z: cp.Expression) -> bool:
     if z.variables() or z.parameters():
         return False
     return bool(np.all(np.asarray(z.value) == 0))
+
+
+def _block(z: cp.Expression, sl: slice) -> cp.Expression:
+    """``z[sl]``, taken apart where ``z`` is a constant or a stack of scalar rows (as the robust
+    builder writes coefficients), so that a block of zero rows is recognisably zero."""
+    if not z.variables() and not z.parameters():
+        return cp.Constant(np.asarray(z.value, dtype=float).reshape(z.shape)[sl])
+    if isinstance(z, Hstack) and len(z.args) == z.size and all(a.size == 1 for a in z.args):
+        rows = z.args[sl]
+        if all(not r.variables() and not r.parameters() for r in rows):
+            return cp.Constant(np.array([float(np.asarray(r.value).ravel()[0]) for r in rows]))
+        return cp.hstack(rows)
+    return z[sl]
 
 
 class ProductSet(UncertaintySet):
@@ -73,7 +87,7 @@ class ProductSet(UncertaintySet):
         total: cp.Expression | None = None
         cons: list[cp.Constraint] = []
         for s, sl in zip(self.sets, self.blocks(), strict=True):
-            zb = z[sl]
+            zb = _block(z, sl)
             if _is_zero(zb):
                 continue
             h, c = s.support(zb)

@@ -268,7 +268,8 @@ def evaluate(model: SetPredictor, task: DecisionTask, splits: DataSplits, alpha:
 @torch.no_grad()
 def evaluate_with_losses(model: SetPredictor | None, task: Any, splits: DataSplits, alpha: float,
                          split: str = "test", batch_size: int = 256, decision: str = "robust",
-                         online: dict[str, Any] | None = None
+                         online: dict[str, Any] | None = None,
+                         members: dict[str, torch.Tensor] | None = None
                          ) -> tuple[dict[str, float], torch.Tensor]:
     """:func:`evaluate` plus the realised loss of every member of ``split`` (NaN where unsolved).
 
@@ -282,6 +283,9 @@ def evaluate_with_losses(model: SetPredictor | None, task: Any, splits: DataSpli
     (``model`` unused; MSE 0). Coverage and q are NaN where there is no set. ``objective``: the
     mean optimal value of the solved problems (``task.objective_value`` if the task has it, else
     ``result.value``) — for robust decisions the worst case over the set, the paper's metric.
+    Pass a dict as ``members`` to evaluate the task's ``decision_metrics`` too: their means over
+    solved members are added as ``extra_<name>`` and the dict receives them per member (NaN where
+    unsolved).
     """
     if decision not in DECISIONS:
         raise ValueError(f"decision must be one of {DECISIONS}, got {decision!r}")
@@ -319,6 +323,10 @@ def evaluate_with_losses(model: SetPredictor | None, task: Any, splits: DataSpli
     if decision in ("robust", "online"):
         uset = model.make_set()
     losses = torch.full((len(X),), math.nan, dtype=torch.float64)
+    # decision metrics can be costly (a domain may re-solve every decision in a simulator): only
+    # where the caller asks for them per member, not in every validation pass
+    metrics_of = getattr(task, "decision_metrics", None) if members is not None else None
+    per_member: dict[str, torch.Tensor] = {}
     if decision not in ("robust", "online") or math.isfinite(q):
         for i in range(0, len(X), batch_size):
             xb, yb = X[i: i + batch_size], Y[i: i + batch_size]
@@ -334,6 +342,18 @@ def evaluate_with_losses(model: SetPredictor | None, task: Any, splits: DataSpli
                                                  torch.tensor(math.nan, dtype=torch.float64))
             out["failed"] += int((~ok).sum())
             values.append(torch.atleast_1d(objective(res)).detach().to(torch.float64)[ok])
+            if metrics_of is not None:
+                for k, v in metrics_of(yb, res, xb).items():
+                    col = per_member.setdefault(k, torch.full((len(X),), math.nan,
+                                                              dtype=torch.float64))
+                    v = torch.atleast_1d(torch.as_tensor(v)).detach().to(torch.float64)
+                    col[i: i + len(xb)] = torch.where(ok, v, torch.tensor(math.nan,
+                                                                          dtype=torch.float64))
+    for k, col in per_member.items():
+        good = col[~torch.isnan(col)]
+        out[f"extra_{k}"] = float(good.mean()) if len(good) else math.nan
+    if members is not None:
+        members.update(per_member)
     solved = losses[~torch.isnan(losses)]
     if len(solved):
         out["task_loss"] = float(solved.mean())

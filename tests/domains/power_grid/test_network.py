@@ -29,7 +29,7 @@ def test_ieee13_rows_and_vectors(net):
     # published totals 3466 kW / 2102 kvar (the delta -> wye split keeps the complex power)
     assert p.sum() == pytest.approx(3.466) and q.sum() == pytest.approx(2.102)
     assert net.capacitor_q().sum() == pytest.approx(0.7)
-    assert net.pv_rows().sum() == pytest.approx(2.85)
+    assert net.pv_rows().sum() == pytest.approx(5.7)
     bm = net.battery_matrix()
     assert bm.shape == (35, 3) and list(bm.sum(0)) == [3.0, 3.0, 1.0]
     assert 0 < net.v_min < 1 < net.v_max and net.s_base_mva == 1.0

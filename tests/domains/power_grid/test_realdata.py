@@ -92,7 +92,22 @@ def test_pv_factor_range_night_and_capacity_factor(pv):
 
 def test_tmy_day_index_handles_feb_29():
     d = pd.to_datetime(["2012-01-01", "2012-02-28", "2012-02-29", "2012-03-01", "2012-12-31", "2011-12-31"])
-    assert rd.tmy_day_index(d).tolist() == [0, 58, 58, 59, 364, 364]
+    assert rd.tmy_day_index(d, rotate=False).tolist() == [0, 58, 58, 59, 364, 364]
+
+
+def test_tmy_days_rotate_within_the_month_from_year_to_year():
+    d = pd.to_datetime(["2011-03-05", "2012-03-05", "2013-03-30", "2014-02-25", "2012-02-29"])
+    # 2011: as is; 2012: +7 days; 2013: +14 (mod 31: Mar 30 -> Mar 13); 2014: Feb 25 + 21 -> Feb 18;
+    # 2012-02-29 -> Feb 28 + 7 -> Feb 7
+    assert rd.tmy_day_index(d).tolist() == [63, 70, 71, 48, 37]
+    days = pd.date_range("2011-01-01", "2016-12-31", freq="D")
+    idx = rd.tmy_day_index(days)
+    ref = rd.tmy_day_index(days, rotate=False)
+    month = lambda i: pd.Timestamp("2021-01-01") + pd.Timedelta(days=int(i))  # noqa: E731
+    assert all(month(a).month == month(b).month for a, b in zip(idx[::97], ref[::97], strict=True))
+    same = pd.DataFrame({"date": days, "tmy": idx})
+    year = same.date.dt.year
+    assert (same[year == 2011].tmy.to_numpy() != same[year == 2012].tmy.to_numpy()[:365]).mean() > 0.9
 
 
 # ---------------------------------------------------------------- daily data
@@ -113,7 +128,8 @@ def test_daily_shapes_alignment_and_no_nan(daily, pjm, pv):
     assert np.array_equal(daily.Y[i, rd.PRICE], day["price"].to_numpy())
     assert daily.Y[i, rd.PRICE][12] == 51.40
     assert np.allclose(daily.Y[i, rd.LOAD], day["load_mw"].to_numpy() / daily.load_reference_mw)
-    assert np.array_equal(daily.Y[i, rd.PV], pv.reshape(365, 24)[195])  # Jul 15 = day 196
+    # Jul 15 = day 196; in 2014 (k = 3) the July days rotate by 21: Jul 15 -> TMY Jul 5 (index 185)
+    assert np.array_equal(daily.Y[i, rd.PV], pv.reshape(365, 24)[185])
     assert daily.day_of_year[i] == 196
     # lag and temperature features point at the right days
     names = list(daily.feature_names)
