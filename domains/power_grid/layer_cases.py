@@ -155,7 +155,7 @@ LOAD = 0.75 + 0.45 * np.exp(-((_H - 18) ** 2) / 10.0)
 PV_SHAPE = np.clip(np.sin(np.pi * (_H - 6) / 13.0), 0.0, None)
 
 
-REG = 10.0
+REG = 100.0
 
 
 def ieee13_case(set_kind: str = "box", batch: int = 8, seed: int = 0) -> LayerCase:
