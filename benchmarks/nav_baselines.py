@@ -112,7 +112,8 @@ def run_cell(agent: str, task: str, seed: int, args: argparse.Namespace) -> tupl
         k=args.k,
         max_steps=args.max_steps,
         crop_size=args.crop_size,
-        env_kwargs={"size": args.size, "n_train_layouts": args.n_train_layouts},
+        env_kwargs={"size": args.size, "n_train_layouts": args.n_train_layouts,
+                    "layout_family": args.layout_family},
     )
     make_train = make_env_factory(agent, task, split="train", **env_args)
     ppo = PPOConfig(
@@ -179,6 +180,10 @@ def main() -> None:
     p.add_argument("--max-steps", type=int, default=200)
     p.add_argument("--size", type=int, default=11, help="house size in cells (env default 17)")
     p.add_argument("--n-train-layouts", type=int, default=20)
+    p.add_argument(
+        "--layout-family", default="rooms", choices=("house", "rooms"),
+        help="train/val/test layout generator (committed 11x11 results: 'rooms'; env default 'house')",
+    )
     p.add_argument("--lr", type=float, default=1e-3)
     p.add_argument(
         "--constant-lr",

@@ -81,6 +81,9 @@ class NavigationConfig:
     """Side of the house in cells."""
     n_train_layouts: int = 20
     """Training layouts (evaluation layouts are never among them)."""
+    layout_family: str = "house"
+    """Generator of the train / val / test layouts: "house" or the simpler "rooms" (test_family is
+    always the held-out "bsp")."""
     checkpoint_every: int = 5
     """PPO updates between checkpoints (a killed run resumes from the last one)."""
     seeds: tuple[int, ...] = (0,)
@@ -130,6 +133,10 @@ class NavigationConfig:
             raise ValueError(f"config key 'lr' must be in (0, 1), got {self.lr!r}")
         if self.crop_size < 3 or self.crop_size % 2 == 0:
             raise ValueError(f"config key 'crop_size' must be odd and >= 3, got {self.crop_size!r}")
+        if self.layout_family not in ("house", "rooms"):
+            raise ValueError(
+                f"config key 'layout_family' must be 'house' or 'rooms', got {self.layout_family!r}"
+            )
         if self.env_size < 9:
             raise ValueError(f"config key 'env_size' must be >= 9, got {self.env_size!r}")
         if not self.seeds or len(set(self.seeds)) != len(self.seeds):
@@ -199,7 +206,10 @@ class NavigationDomain(tbro.Domain):
         run_dir = Path(run_dir)
         run_dir.mkdir(parents=True, exist_ok=True)
         atomic_write_json(run_dir / "config.json", asdict(cfg))
-        env_kw = {"size": cfg.env_size, "n_train_layouts": cfg.n_train_layouts}
+        env_kw = {
+            "size": cfg.env_size, "n_train_layouts": cfg.n_train_layouts,
+            "layout_family": cfg.layout_family,
+        }
         common = dict(
             m=cfg.m, k=cfg.k, max_steps=cfg.max_steps, crop_size=cfg.crop_size, env_kwargs=env_kw
         )

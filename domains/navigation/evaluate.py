@@ -47,7 +47,10 @@ def evaluate_run(
         k=cfg.k,
         max_steps=cfg.max_steps,
         crop_size=cfg.crop_size,
-        env_kwargs={"size": cfg.env_size, "n_train_layouts": cfg.n_train_layouts},
+        env_kwargs={
+            "size": cfg.env_size, "n_train_layouts": cfg.n_train_layouts,
+            "layout_family": cfg.layout_family,
+        },
     )
     factories = {s: make_env_factory(cfg.agent, cfg.task, split=s, **common) for s in splits}
     per_seed: dict[int, dict[str, dict[str, float]]] = {}

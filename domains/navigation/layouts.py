@@ -4,8 +4,12 @@ A layout is a static wall map (True = wall) with a solid outer border and every 
 4-connected to every other. Two generator families exist so generalisation can be tested
 on a room-generation scheme no training run has seen:
 
-* ``"rooms"`` (train / val / test): a jittered grid of 2-3 x 2-3 rectangular rooms separated by
-  full-length walls, connected by doorways along a random spanning tree plus a few extra doors.
+* ``"house"`` (train / val / test, the default ``HOUSE_FAMILY``): a jittered grid of 2-4 x 2-4
+  rooms of varied size with some wall segments knocked through (open-plan and L-shaped rooms),
+  an optional corridor, doors of width 1-2 at random positions, and furniture blocks.
+* ``"rooms"`` (the earlier train / val / test family, still selectable with ``family="rooms"``):
+  a jittered grid of 2-3 x 2-3 rectangular rooms separated by full-length walls, connected by
+  doorways along a random spanning tree plus a few extra doors.
 * ``"bsp"`` (test_family): recursive binary space partitioning with irregular, T-junction walls,
   one doorway per split, and optional pillars.
 
@@ -13,6 +17,11 @@ Splits are disjoint by seed range *and* by content: val / test / test_family set
 whose wall map equals a layout of the whole training pool (``training_pool``: every layout a
 training split of any size can hold), or one of an earlier split's default set. Everything is
 deterministic per seed.
+
+How far unseen layouts are from training: ``layout_distance`` (cells whose wall state differs)
+and ``split_distance_report`` (each split layout's distance to its nearest training-pool layout);
+``benchmarks/nav_layout_distance.py`` writes the table for both house families. At 17x17 the
+median nearest-training distance of ``test`` is 25 cells for "house" and 9.5 for "rooms".
 """
 
 from __future__ import annotations
@@ -27,13 +36,17 @@ from functools import lru_cache
 import numpy as np
 
 SPLITS: tuple[str, ...] = ("train", "val", "test", "test_family")
-FAMILIES: tuple[str, ...] = ("rooms", "bsp")
+FAMILIES: tuple[str, ...] = ("rooms", "bsp", "house")
+#: family of the train / val / test splits unless a call names another (``family=``)
+HOUSE_FAMILY = "house"
 SPLIT_FAMILY: dict[str, str] = {
-    "train": "rooms",
-    "val": "rooms",
-    "test": "rooms",
+    "train": HOUSE_FAMILY,
+    "val": HOUSE_FAMILY,
+    "test": HOUSE_FAMILY,
     "test_family": "bsp",
 }
+#: families train / val / test may use; "bsp" stays held out for test_family
+HOUSE_FAMILIES: tuple[str, ...] = ("house", "rooms")
 # Seed ranges per split: disjoint by construction (at most 1e6 layouts per split).
 SPLIT_SEED_BASE: dict[str, int] = {
     "train": 0,
@@ -265,7 +278,119 @@ def _generate_bsp(rng: np.random.Generator, size: int) -> np.ndarray:
     return walls
 
 
-_GENERATORS = {"rooms": _generate_rooms, "bsp": _generate_bsp}
+def _spans(rng: np.random.Generator, lo: int, hi: int, mins: list[int]) -> list[int] | None:
+    """Wall coordinates splitting [lo, hi] into len(mins) spans, span i >= mins[i] cells."""
+    slack = (hi - lo + 1) - sum(mins) - (len(mins) - 1)
+    if slack < 0:
+        return None
+    extra = rng.multinomial(slack, np.full(len(mins), 1.0 / len(mins)))
+    cuts, pos = [], lo
+    for i in range(len(mins) - 1):
+        pos += mins[i] + int(extra[i])
+        cuts.append(pos)
+        pos += 1
+    return cuts
+
+
+def _generate_house(rng: np.random.Generator, size: int) -> np.ndarray:
+    """Richer houses: a jittered 2-4 x 2-4 grid of rooms of varied size whose wall segments are
+    each present or knocked through (open-plan and L-shaped rooms, free-standing wall stubs), an
+    optional full-length corridor (a 1-2 cell grid row or column with a door to most rooms),
+    doors of width 1-2 at random positions on a random spanning tree plus extra doors, and 0-6
+    pieces of furniture (1x1 to 2x2 blocks) that never cut a room off."""
+    walls = np.zeros((size, size), dtype=bool)
+    walls[0, :] = walls[-1, :] = walls[:, 0] = walls[:, -1] = True
+    interior = size - 2
+    max_rooms = max(2, min(4, (interior + 1) // 4))
+    ncols = int(rng.integers(2, max_rooms + 1))
+    nrows = int(rng.integers(2, max_rooms + 1))
+    corridor = None  # ("row" | "col", index)
+    if rng.random() < 0.5:
+        if rng.random() < 0.5:
+            nrows += 1
+            corridor = ("row", int(rng.integers(1, nrows - 1)))
+        else:
+            ncols += 1
+            corridor = ("col", int(rng.integers(1, ncols - 1)))
+    cw = 1 + int(rng.random() < 0.4)  # corridor width
+    min_room = 2 if rng.random() < 0.5 else 3
+    xmins = [cw if corridor == ("col", c) else min_room for c in range(ncols)]
+    ymins = [cw if corridor == ("row", r) else min_room for r in range(nrows)]
+    xcuts = _spans(rng, 1, size - 2, xmins)
+    ycuts = _spans(rng, 1, size - 2, ymins)
+    if xcuts is None or ycuts is None:  # too small for this grid: fall back to 2 x 2
+        ncols = nrows = 2
+        corridor = None
+        xcuts = _spans(rng, 1, size - 2, [2, 2]) or [size // 2]
+        ycuts = _spans(rng, 1, size - 2, [2, 2]) or [size // 2]
+    xb = [0, *xcuts, size - 1]
+    yb = [0, *ycuts, size - 1]
+    for x in xcuts:
+        walls[:, x] = True
+    for y in ycuts:
+        walls[y, :] = True
+
+    def in_corridor(cell: tuple[int, int]) -> bool:
+        return corridor == ("col", cell[0]) or corridor == ("row", cell[1])
+
+    parent = {(c, r): (c, r) for r in range(nrows) for c in range(ncols)}
+
+    def find(a: tuple[int, int]) -> tuple[int, int]:
+        while parent[a] != a:
+            parent[a] = parent[parent[a]]
+            a = parent[a]
+        return a
+
+    edges: list[tuple[tuple[int, int], tuple[int, int]]] = []
+    for r in range(nrows):
+        for c in range(ncols):
+            if c + 1 < ncols:
+                edges.append(((c, r), (c + 1, r)))
+            if r + 1 < nrows:
+                edges.append(((c, r), (c, r + 1)))
+
+    def segment(a: tuple[int, int], b: tuple[int, int]) -> tuple[slice, slice]:
+        (c, r), (c2, _) = a, b
+        if c2 == c + 1:
+            return slice(yb[r] + 1, yb[r + 1]), slice(xb[c + 1], xb[c + 1] + 1)
+        return slice(yb[r + 1], yb[r + 1] + 1), slice(xb[c] + 1, xb[c + 1])
+
+    # Knock through wall segments: always along the corridor, sometimes elsewhere.
+    for a, b in edges:
+        along = in_corridor(a) and in_corridor(b)
+        if along or (not in_corridor(a) and not in_corridor(b) and rng.random() < 0.15):
+            walls[segment(a, b)] = False
+            parent[find(a)] = find(b)
+    # Doors: a random spanning tree over the remaining walls, plus extra doors (most rooms get
+    # one onto the corridor).
+    for e in rng.permutation(len(edges)):
+        a, b = edges[int(e)]
+        ra, rb = find(a), find(b)
+        tree_edge = ra != rb
+        if tree_edge:
+            parent[ra] = rb
+        p_extra = 0.6 if in_corridor(a) != in_corridor(b) else 0.2
+        if not (tree_edge or rng.random() < p_extra):
+            continue
+        ys, xs = segment(a, b)
+        length = max(ys.stop - ys.start, xs.stop - xs.start)
+        width = min(length, 2 if rng.random() < 0.3 else 1)
+        off = int(rng.integers(0, length - width + 1))
+        if xs.stop - xs.start == 1:  # vertical wall
+            walls[ys.start + off : ys.start + off + width, xs.start] = False
+        else:
+            walls[ys.start, xs.start + off : xs.start + off + width] = False
+    # Furniture: a block whose 8-neighbour ring is all floor cannot disconnect anything.
+    for _ in range(int(rng.integers(0, 7))):
+        bh, bw = int(rng.integers(1, 3)), int(rng.integers(1, 3))
+        y = int(rng.integers(2, size - 2 - bh + 1))
+        x = int(rng.integers(2, size - 2 - bw + 1))
+        if not walls[y - 1 : y + bh + 1, x - 1 : x + bw + 1].any():
+            walls[y : y + bh, x : x + bw] = True
+    return walls
+
+
+_GENERATORS = {"rooms": _generate_rooms, "bsp": _generate_bsp, "house": _generate_house}
 
 
 def generate_layout(seed: int, family: str = "rooms", size: int = 17) -> Layout:
@@ -294,18 +419,34 @@ def _distinct_layouts(family: str, size: int, seeds: range) -> Iterator[Layout]:
             yield lay
 
 
+def _house_family(family: str | None) -> str:
+    family = HOUSE_FAMILY if family is None else family
+    if family not in HOUSE_FAMILIES:
+        raise ValueError(f"family must be one of {HOUSE_FAMILIES} (bsp is held out), got {family!r}")
+    return family
+
+
+def training_pool(size: int = 17, family: str | None = None) -> tuple[Layout, ...]:
+    """Every layout a training split can hold: the distinct layouts of ``family`` (default
+    HOUSE_FAMILY) of training seeds [0, TRAIN_POOL_SEEDS), in seed order; a train split of n
+    layouts is its first n. Small houses have fewer distinct layouts ("rooms" at size 9: about
+    570)."""
+    return _training_pool(size, _house_family(family))
+
+
 @lru_cache(maxsize=16)
-def training_pool(size: int = 17) -> tuple[Layout, ...]:
-    """Every layout a training split can hold: the distinct "rooms" layouts of training seeds
-    [0, TRAIN_POOL_SEEDS), in seed order; a train split of n layouts is its first n. Small
-    houses have fewer distinct layouts (size 9: about 570)."""
+def _training_pool(size: int, family: str) -> tuple[Layout, ...]:
     seeds = range(SPLIT_SEED_BASE["train"], SPLIT_SEED_BASE["train"] + TRAIN_POOL_SEEDS)
-    return tuple(_distinct_layouts(SPLIT_FAMILY["train"], size, seeds))
+    return tuple(_distinct_layouts(family, size, seeds))
 
 
-@lru_cache(maxsize=64)
-def layout_split(split: str, n_layouts: int | None = None, size: int = 17) -> tuple[Layout, ...]:
+def layout_split(
+    split: str, n_layouts: int | None = None, size: int = 17, family: str | None = None
+) -> tuple[Layout, ...]:
     """The layouts of one split.
+
+    ``family`` is the family of train / val / test (default HOUSE_FAMILY, or "rooms");
+    test_family is always "bsp", kept apart from that family's training pool.
 
     ``n_layouts`` defaults to DEFAULT_SPLIT_SIZE[split] (20 training layouts: the data-scarce
     regime). "train" is the first ``n_layouts`` of ``training_pool(size)`` (at most its size).
@@ -315,6 +456,11 @@ def layout_split(split: str, n_layouts: int | None = None, size: int = 17) -> tu
     """
     if split not in SPLITS:
         raise ValueError(f"split must be one of {SPLITS}, got {split!r}")
+    return _layout_split(split, n_layouts, size, _house_family(family))
+
+
+@lru_cache(maxsize=64)
+def _layout_split(split: str, n_layouts: int | None, size: int, family: str) -> tuple[Layout, ...]:
     n = DEFAULT_SPLIT_SIZE[split] if n_layouts is None else n_layouts
     if isinstance(n, bool) or not isinstance(n, int | np.integer) or n < 1:
         raise ValueError(f"n_layouts must be a positive int, got {n_layouts!r}")
@@ -322,21 +468,22 @@ def layout_split(split: str, n_layouts: int | None = None, size: int = 17) -> tu
         raise ValueError(f"n_layouts must be <= 1e6, got {n}")
     if split == "train":
         out = list(itertools.islice(
-            _distinct_layouts(SPLIT_FAMILY["train"], size, range(TRAIN_POOL_SEEDS)), n
+            _distinct_layouts(family, size, range(TRAIN_POOL_SEEDS)), n
         ))
         if len(out) < n:
             raise ValueError(
-                f"n_layouts must be <= {len(training_pool(size))} for the train split at size "
+                f"n_layouts must be <= {len(training_pool(size, family))} for the train split at size "
                 f"{size} (the distinct layouts of the training pool), got {n}"
             )
         return tuple(out)
-    excluded = {lay.digest for lay in training_pool(size)}
+    excluded = {lay.digest for lay in training_pool(size, family)}
     for earlier in SPLITS[1 : SPLITS.index(split)]:
-        excluded |= {lay.digest for lay in layout_split(earlier, None, size)}
+        excluded |= {lay.digest for lay in _layout_split(earlier, None, size, family)}
     base = SPLIT_SEED_BASE[split]
     tries = min(20 * n + 1000, 1_000_000)  # small houses can run out of new layouts
     out = []
-    for lay in _distinct_layouts(SPLIT_FAMILY[split], size, range(base, base + tries)):
+    split_family = "bsp" if split == "test_family" else family
+    for lay in _distinct_layouts(split_family, size, range(base, base + tries)):
         if lay.digest not in excluded:
             out.append(lay)
             if len(out) == n:
@@ -355,3 +502,49 @@ def layout_from_strings(rows: list[str] | tuple[str, ...], seed: int = 0) -> Lay
     if walls.ndim != 2 or walls.shape[0] < 3 or walls.shape[1] < 3:
         raise ValueError("rows must describe a rectangle of at least 3x3 cells")
     return Layout(walls=walls, family="custom", seed=seed)
+
+
+def layout_distance(a: Layout | np.ndarray, b: Layout | np.ndarray) -> int:
+    """Hamming distance of two wall maps of the same shape: the number of cells that are a wall
+    in one and free in the other (a metric on wall maps)."""
+    wa = np.asarray(a.walls if isinstance(a, Layout) else a, dtype=bool)
+    wb = np.asarray(b.walls if isinstance(b, Layout) else b, dtype=bool)
+    if wa.shape != wb.shape:
+        raise ValueError(f"layouts must have the same shape, got {wa.shape} and {wb.shape}")
+    return int(np.count_nonzero(wa != wb))
+
+
+def nearest_distances(layouts: tuple[Layout, ...] | list[Layout], pool: tuple[Layout, ...]) -> np.ndarray:
+    """For each layout, its ``layout_distance`` to the nearest layout of ``pool``."""
+    if not pool:
+        raise ValueError("pool must not be empty")
+    flat = np.stack([lay.walls.ravel() for lay in pool])
+    return np.array(
+        [int(np.count_nonzero(flat != lay.walls.ravel(), axis=1).min()) for lay in layouts],
+        dtype=np.int64,
+    )
+
+
+def split_distance_report(
+    split: str, n_layouts: int | None = None, size: int = 17, family: str | None = None
+) -> dict:
+    """How far a split is from training: each of its layouts' ``layout_distance`` to the nearest
+    layout of the whole training pool (``training_pool(size, family)``), with min / median /
+    mean. The train split is inside the pool, so its distances are 0."""
+    family = _house_family(family)
+    layouts = layout_split(split, n_layouts, size, family)
+    pool = training_pool(size, family)
+    d = nearest_distances(layouts, pool)
+    return {
+        "split": split,
+        "family": "bsp" if split == "test_family" else family,
+        "train_family": family,
+        "size": int(size),
+        "n_layouts": len(layouts),
+        "pool_size": len(pool),
+        "distances": d.tolist(),
+        "min": int(d.min()),
+        "median": float(np.median(d)),
+        "mean": float(d.mean()),
+        "max": int(d.max()),
+    }

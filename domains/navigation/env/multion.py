@@ -28,7 +28,13 @@ from tbro_domains.navigation.env.geometry import (
 )
 from tbro_domains.navigation.env.objects import CATEGORY_RGB, MAX_CATEGORIES, CategoryObject
 from tbro_domains.navigation.env.raycast import Camera
-from tbro_domains.navigation.layouts import SPLITS, Layout, layout_split
+from tbro_domains.navigation.layouts import (
+    HOUSE_FAMILIES,
+    HOUSE_FAMILY,
+    SPLITS,
+    Layout,
+    layout_split,
+)
 from tbro_domains.navigation.metrics import EpisodeRecord, episode_metrics, make_record
 
 TASKS: tuple[str, ...] = ("smon", "umon")
@@ -125,6 +131,7 @@ class MultiONEnv(MiniGridEnv):
         size: int = 17,
         n_layouts: int | None = None,
         n_train_layouts: int = 20,
+        layout_family: str = HOUSE_FAMILY,
         layouts: Sequence[Layout] | None = None,
         n_distractors: int = 0,
         image_width: int = 32,
@@ -150,7 +157,9 @@ class MultiONEnv(MiniGridEnv):
         (``layouts.layout_split``): train has n_layouts or else n_train_layouts (20) layouts, the
         others n_layouts or 50, none equal to any layout of the whole training pool
         (``layouts.training_pool``; so n_train_layouts does not change them); size is the house
-        side in cells; ``layouts`` overrides the split with explicit Layout objects.
+        side in cells; layout_family the generator of train / val / test ("house", the default,
+        or the simpler "rooms"; test_family is always "bsp"); ``layouts`` overrides the split
+        with explicit Layout objects.
         success_radius R in cells under radius_metric; crop_size odd map side; n_distractors
         extra objects of non-goal categories; image_width / image_height / hfov / max_depth
         the camera; fog_fov (default hfov) / fog_radius the fog-of-war view cone;
@@ -203,7 +212,8 @@ class MultiONEnv(MiniGridEnv):
                 n_layouts = _require_int("n_layouts", n_layouts, 1)
             if split == "train" and n_layouts is None:
                 n_layouts = n_train_layouts
-            self.layouts = layout_split(split, n_layouts, size)
+            layout_family = _require_choice("layout_family", layout_family, HOUSE_FAMILIES)
+            self.layouts = layout_split(split, n_layouts, size, layout_family)
         else:
             self.layouts = tuple(layouts)
             if not self.layouts or not all(isinstance(lay, Layout) for lay in self.layouts):
