@@ -38,7 +38,10 @@ def evaluate_run(
     cfg_path = run_dir / "config.json"
     if not cfg_path.exists():
         raise FileNotFoundError(f"{cfg_path} not found: not a navigation run folder")
-    cfg: NavigationConfig = from_dict(NavigationConfig, json.loads(cfg_path.read_text()))
+    saved = json.loads(cfg_path.read_text())
+    # run folders written before the "house" family existed were trained on "rooms" layouts
+    saved.setdefault("layout_family", "rooms")
+    cfg: NavigationConfig = from_dict(NavigationConfig, saved)
     splits = tuple(splits or cfg.eval_splits)
     episodes = int(episodes or cfg.eval_episodes)
     det = cfg.eval_deterministic if deterministic is None else deterministic
