@@ -121,11 +121,13 @@ class PowerGridDomain(tbro.SupervisedDomain):
             "batch_size": 32,
             "patience": 8,
         },
-        # three data windows of two years each, three α levels; a resumable benchmark
+        # three data windows of two years each, three α levels, plus ETO with its threshold
+        # recalibrated online as test days arrive (the test periods are shifted in season);
+        # a resumable benchmark
         "full": {
             "seeds": (0, 1, 2),
             "sets": ("box", "picnn"),
-            "methods": ("eto", "nominal", "oracle", "e2e", "e2e_gvm"),
+            "methods": ("eto", "eto_online", "nominal", "oracle", "e2e", "e2e_gvm"),
             "alphas": (0.05, 0.1, 0.2),
             "window_days": 730,
             "epochs": 100,
