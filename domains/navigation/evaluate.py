@@ -26,6 +26,18 @@ from tbro_domains.navigation.train import (
 )
 
 
+def run_config(run_dir: str | Path) -> NavigationConfig:
+    """The :class:`NavigationConfig` a run folder was trained with (``config.json``). Folders
+    written before the ``"house"`` layout family existed have no ``layout_family``: they were
+    trained on ``"rooms"`` layouts, so that is what they are evaluated on."""
+    cfg_path = Path(run_dir) / "config.json"
+    if not cfg_path.exists():
+        raise FileNotFoundError(f"{cfg_path} not found: not a navigation run folder")
+    saved = json.loads(cfg_path.read_text())
+    saved.setdefault("layout_family", "rooms")
+    return from_dict(NavigationConfig, saved)
+
+
 def evaluate_run(
     run_dir: Path,
     splits: tuple[str, ...] | None = None,
@@ -35,13 +47,7 @@ def evaluate_run(
     """Per-seed and across-seed metrics of every ``seed_S/policy.pt`` in ``run_dir``."""
     torch.set_num_threads(1)
     run_dir = Path(run_dir)
-    cfg_path = run_dir / "config.json"
-    if not cfg_path.exists():
-        raise FileNotFoundError(f"{cfg_path} not found: not a navigation run folder")
-    saved = json.loads(cfg_path.read_text())
-    # run folders written before the "house" family existed were trained on "rooms" layouts
-    saved.setdefault("layout_family", "rooms")
-    cfg: NavigationConfig = from_dict(NavigationConfig, saved)
+    cfg = run_config(run_dir)
     splits = tuple(splits or cfg.eval_splits)
     episodes = int(episodes or cfg.eval_episodes)
     det = cfg.eval_deterministic if deterministic is None else deterministic

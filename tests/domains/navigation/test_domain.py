@@ -141,3 +141,23 @@ def test_rerun_after_crash_resumes_to_identical_result(
     assert tiny(agent="oraclemap").run(tmp_path / "crash", progress=False) == ref
     with pytest.raises(ValueError, match="lr"):
         tiny(agent="oraclemap", lr=5e-4).run(tmp_path / "crash", progress=False)
+
+
+def test_run_config_reads_old_run_folders_as_rooms_layouts(tmp_path):
+    """A run folder written before the house family existed has no layout_family: it was trained
+    on rooms layouts and must be evaluated on them; a new folder keeps what it says."""
+    import dataclasses
+    import json
+
+    from tbro_domains.navigation.domain import NavigationConfig
+    from tbro_domains.navigation.evaluate import run_config
+
+    saved = dataclasses.asdict(NavigationConfig())
+    assert saved["layout_family"] == "house"
+    old = {k: v for k, v in saved.items() if k != "layout_family"}
+    (tmp_path / "config.json").write_text(json.dumps(old))
+    assert run_config(tmp_path).layout_family == "rooms"
+    (tmp_path / "config.json").write_text(json.dumps(saved))
+    assert run_config(tmp_path).layout_family == "house"
+    with pytest.raises(FileNotFoundError, match="not a navigation run folder"):
+        run_config(tmp_path / "missing")
