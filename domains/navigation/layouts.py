@@ -157,6 +157,14 @@ def is_connected(walls: np.ndarray) -> bool:
     return bool(free.any()) and bool((_reachable(free) == free).all())
 
 
+def _find(parent: dict[tuple[int, int], tuple[int, int]], a: tuple[int, int]) -> tuple[int, int]:
+    """Root of room ``a`` in the union-find forest ``parent`` (with path halving)."""
+    while parent[a] != a:
+        parent[a] = parent[parent[a]]
+        a = parent[a]
+    return a
+
+
 def _cuts(rng: np.random.Generator, lo: int, hi: int, n_rooms: int, min_room: int) -> list[int]:
     """Wall coordinates splitting the interior [lo, hi] into n_rooms spans of >= min_room cells."""
     interior = hi - lo + 1
@@ -200,15 +208,9 @@ def _generate_rooms(rng: np.random.Generator, size: int) -> np.ndarray:
     order = rng.permutation(len(edges))
     parent = {(c, r): (c, r) for r in range(nrows) for c in range(ncols)}
 
-    def find(a: tuple[int, int]) -> tuple[int, int]:
-        while parent[a] != a:
-            parent[a] = parent[parent[a]]
-            a = parent[a]
-        return a
-
     for e in order:
         a, b = edges[int(e)]
-        ra, rb = find(a), find(b)
+        ra, rb = _find(parent, a), _find(parent, b)
         tree_edge = ra != rb
         if tree_edge:
             parent[ra] = rb
@@ -335,12 +337,6 @@ def _generate_house(rng: np.random.Generator, size: int) -> np.ndarray:
 
     parent = {(c, r): (c, r) for r in range(nrows) for c in range(ncols)}
 
-    def find(a: tuple[int, int]) -> tuple[int, int]:
-        while parent[a] != a:
-            parent[a] = parent[parent[a]]
-            a = parent[a]
-        return a
-
     edges: list[tuple[tuple[int, int], tuple[int, int]]] = []
     for r in range(nrows):
         for c in range(ncols):
@@ -360,12 +356,12 @@ def _generate_house(rng: np.random.Generator, size: int) -> np.ndarray:
         along = in_corridor(a) and in_corridor(b)
         if along or (not in_corridor(a) and not in_corridor(b) and rng.random() < 0.15):
             walls[segment(a, b)] = False
-            parent[find(a)] = find(b)
+            parent[_find(parent, a)] = _find(parent, b)
     # Doors: a random spanning tree over the remaining walls, plus extra doors (most rooms get
     # one onto the corridor).
     for e in rng.permutation(len(edges)):
         a, b = edges[int(e)]
-        ra, rb = find(a), find(b)
+        ra, rb = _find(parent, a), _find(parent, b)
         tree_edge = ra != rb
         if tree_edge:
             parent[ra] = rb

@@ -130,7 +130,6 @@ class NetworkDispatchModel:
         self.margin_lo = np.where(self.exact, 0.0, self.margin_lo)
         self.w_lo = (self.v_min + self.margin_lo) ** 2
         self.w_hi = (self.v_max - self.margin_hi) ** 2
-        self.a_load_lo = self.a_load
         #: $ per unit of slack in w (a slack δ in w is ≈ δ / (2 v) in |V|)
         self.slack_cost_hi = self.penalty_over * self.dt / (2 * self.v_max)
         self.slack_cost_lo = self.penalty_under * self.dt / (2 * self.v_min)
@@ -155,12 +154,10 @@ class NetworkDispatchModel:
         reach = np.abs(self.G) @ self.p_max
         lo_l, hi_l = self.load_range
         lo_p, hi_p = self.pv_range
-        ext_hi = [self.w_base + l * self.a_load + p * self.b_pv
-                  for l in (lo_l, hi_l) for p in (lo_p, hi_p)]
-        ext_lo = [self.w_base + l * self.a_load_lo + p * self.b_pv
-                  for l in (lo_l, hi_l) for p in (lo_p, hi_p)]
-        w_max = np.max(ext_hi, axis=0) + reach
-        w_min = np.min(ext_lo, axis=0) - reach
+        ext = [self.w_base + l * self.a_load + p * self.b_pv
+               for l in (lo_l, hi_l) for p in (lo_p, hi_p)]
+        w_max = np.max(ext, axis=0) + reach
+        w_min = np.min(ext, axis=0) - reach
         up = np.nonzero(w_max > self.w_hi)[0]
         down = np.nonzero(w_min < self.w_lo)[0]
         return np.concatenate([np.stack([up, np.ones_like(up)], 1),
@@ -216,8 +213,8 @@ class NetworkDispatchModel:
                     r = r_idx[j]
                     # index every summand (not the sum): the robust builder splits the row into
                     # its terms and sees that only the net-load terms carry uncertain data
-                    a = self.a_load if sgn > 0 else self.a_load_lo
-                    w = (self.w_base[r] + load[t] * a[r] + pv[t] * self.b_pv[r] + gnet[j, t])
+                    w = (self.w_base[r] + load[t] * self.a_load[r] + pv[t] * self.b_pv[r]
+                         + gnet[j, t])
                     s_t = slack[t * n_k + j]
                     cons.append(w - s_t <= self.w_hi[r] if sgn > 0 else w + s_t >= self.w_lo[r])
             cost = np.where(rows[:, 2] > 0, self.slack_cost_hi, self.slack_cost_lo)

@@ -156,7 +156,7 @@ def test_robust_dispatch_keeps_every_point_of_the_set_within_its_soft_limits(dom
         for t in range(0, T, 3):
             for j, (r, sgn) in enumerate(keep):
                 z = np.zeros(3 * T)
-                z[T + t] = m.a_load[r] if sgn > 0 else m.a_load_lo[r]
+                z[T + t] = m.a_load[r]
                 z[2 * T + t] = m.b_pv[r]
                 const = m.w_base[r] + m.G[r] @ net[:, t]
                 if sgn > 0:
