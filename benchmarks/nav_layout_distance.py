@@ -15,6 +15,8 @@ import argparse
 import json
 from pathlib import Path
 
+from tbro.io import atomic_write_text
+from tbro.provenance import provenance
 from tbro_domains.navigation.layouts import SPLITS, split_distance_report, training_pool
 
 RESULTS = Path(__file__).resolve().parent / "results"
@@ -61,13 +63,14 @@ def main() -> None:
     sizes = [int(s) for s in args.sizes.split(",")]
     families = args.families.split(",")
     rows = build(sizes, families)
-    md = table(rows)
+    prov = provenance({"sizes": sizes, "families": families})
+    md = table(rows) + (f"\n`python benchmarks/nav_layout_distance.py` at commit {prov['commit']}, "
+                        f"code_hash {prov['code_hash']}, config_hash {prov['config_hash']}.\n")
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.with_suffix(".md").write_text(md)
+    atomic_write_text(args.out.with_suffix(".md"), md)
     pools = {f"{f}:{s}": len(training_pool(s, f)) for f in families for s in sizes}
-    args.out.with_suffix(".json").write_text(
-        json.dumps({"rows": rows, "pool_sizes": pools}, indent=1) + "\n"
-    )
+    atomic_write_text(args.out.with_suffix(".json"), json.dumps(
+        {"rows": rows, "pool_sizes": pools, **prov}, indent=1, default=str) + "\n")
     print(md)
 
 
