@@ -59,13 +59,13 @@ class NavigationConfig:
     """Object categories the goals are drawn from (m ≤ k ≤ 8)."""
     total_frames: int = 16_384
     """PPO training frames per seed."""
-    num_envs: int = 8
+    num_envs: int = 16
     """Parallel environments of a PPO rollout."""
-    rollout_len: int = 128
+    rollout_len: int = 64
     """Steps per environment in each PPO rollout."""
-    epochs: int = 4
+    epochs: int = 2
     """PPO epochs over each rollout."""
-    num_minibatches: int = 2
+    num_minibatches: int = 4
     """PPO minibatches per epoch (whole sequences; must divide ``num_envs``)."""
     lr: float = 2.5e-4
     """Adam learning rate of PPO."""
@@ -73,6 +73,13 @@ class NavigationConfig:
     """Decay the learning rate linearly to 0 over training."""
     hidden: int = 128
     """Hidden size of the policy's GRU."""
+    visual_strides: tuple[int, ...] = (2, 2)
+    """Strides of the RGB-D encoder's 3x3 convs (the first baselines: (2, 2, 1))."""
+    map_strides: tuple[int, ...] = (2, 2)
+    """Strides of the map encoder's 3x3 convs (the first baselines: (1, 2, 2))."""
+    threads: int = 1
+    """Torch threads of the PPO update (2 uses both cores of an idle 2-core machine;
+    collection always runs on one thread, where more only contend)."""
     max_steps: int = 250
     """Step limit of an episode."""
     crop_size: int = 15
@@ -119,6 +126,7 @@ class NavigationConfig:
             "n_train_layouts",
             "checkpoint_every",
             "eval_episodes",
+            "threads",
         )
         for key in positive:
             v = getattr(self, key)
@@ -159,10 +167,15 @@ class NavigationConfig:
             lr=float(self.lr),
             linear_decay=self.lr_decay,
             chunk_updates=self.checkpoint_every,
+            update_threads=self.threads,
         )
 
     def policy(self) -> PolicyConfig:
-        return PolicyConfig(hidden=self.hidden)
+        return PolicyConfig(
+            hidden=self.hidden,
+            visual_strides=tuple(self.visual_strides),
+            map_strides=tuple(self.map_strides),
+        )
 
     def training_meta(self, seed: int) -> dict[str, Any]:
         """The keys a checkpoint must agree on to be resumed."""

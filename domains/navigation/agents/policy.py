@@ -39,6 +39,12 @@ class PolicyConfig:
     logit starts near 0, so a bias of 0 would press FOUND (which ends the episode unless a goal
     is in reach) 25 % of the time and spend the first tens of thousands of frames unlearning
     it; -3 starts it at about 1.6 % (e^-3 / (e^-3 + 3)).
+
+    ``visual_strides`` / ``map_strides`` are the strides of the 3x3 conv stacks over the RGB-D
+    view and the map crop (one conv per entry: 16 then 32 channels). The default (2, 2) for
+    both is the cheap encoder of ``benchmarks/nav_ppo_speed.py``; the first navigation
+    baselines used (2, 2, 1) and (1, 2, 2), about twice the encoder time per frame (those
+    runs' folders are evaluated with them, see ``evaluate.run_config``).
     """
 
     hidden: int = 128
@@ -48,6 +54,8 @@ class PolicyConfig:
     action_dim: int = 16
     distance_bins: int = 35
     found_logit_bias: float = -3.0
+    visual_strides: tuple[int, ...] = (2, 2)
+    map_strides: tuple[int, ...] = (2, 2)
 
     def __post_init__(self) -> None:
         for key in ("hidden", "visual_dim", "map_dim", "goal_dim", "action_dim", "distance_bins"):
@@ -57,6 +65,15 @@ class PolicyConfig:
         bias = self.found_logit_bias
         if isinstance(bias, bool) or not isinstance(bias, int | float) or not np.isfinite(bias):
             raise ValueError(f"PolicyConfig.found_logit_bias must be a finite number, got {bias!r}")
+        for key in ("visual_strides", "map_strides"):
+            value = tuple(getattr(self, key))
+            if not value or not all(
+                isinstance(v, int) and not isinstance(v, bool) and v >= 1 for v in value
+            ):
+                raise ValueError(
+                    f"PolicyConfig.{key} must be a non-empty tuple of positive ints, got {value!r}"
+                )
+            object.__setattr__(self, key, value)
 
 
 def agent_spec(agent: str) -> tuple[str, bool, bool]:
@@ -110,7 +127,7 @@ class NavPolicy(nn.Module):
             if key not in observation_space.spaces:
                 raise ValueError(f"observation_space lacks key {key!r} needed by agent {agent!r}")
         rgbd = observation_space["rgbd"].shape
-        self.visual = _conv_encoder(rgbd[0], rgbd[1:], cfg.visual_dim, strides=(2, 2, 1))
+        self.visual = _conv_encoder(rgbd[0], rgbd[1:], cfg.visual_dim, cfg.visual_strides)
         self.goal = nn.Sequential(
             nn.Linear(observation_space["goal"].shape[0], cfg.goal_dim), nn.ReLU()
         )
@@ -120,7 +137,7 @@ class NavPolicy(nn.Module):
         self.map: nn.Module | None = None
         if uses_map:
             mshape = observation_space["map"].shape
-            self.map = _conv_encoder(mshape[0], mshape[1:], cfg.map_dim, strides=(1, 2, 2))
+            self.map = _conv_encoder(mshape[0], mshape[1:], cfg.map_dim, cfg.map_strides)
             in_dim += cfg.map_dim
         self.gru = nn.GRU(in_dim, cfg.hidden)
         self.actor = nn.Linear(cfg.hidden, n_actions)

@@ -39,22 +39,29 @@ class PPOConfig:
     benchmarks override only num_envs, rollout_len, epochs, num_minibatches, lr, linear_decay and
     chunk_updates, and say so).
 
-    Used: 8 envs x T 128 steps, 4 epochs x 2 minibatches of whole sequences, clip 0.2, gamma
-    0.99, GAE lambda 0.95, entropy 0.01, value coefficient 0.5, Adam lr 2.5e-4 (eps 1e-5),
-    max grad norm 0.5, normalised advantages, unclipped value loss (``value_clip=None``), aux
-    coefficients 0.25 each (Marza et al.), chunks of 10 updates. ``linear_decay`` decays the lr
-    and the policy clip linearly to 0 (the clip floored at 1e-3); the value clip never decays.
+    Used: 16 envs x T 64 steps, 2 epochs x 4 minibatches of whole sequences (MultiON's epochs
+    and minibatches), clip 0.2, gamma 0.99, GAE lambda 0.95, entropy 0.01, value coefficient
+    0.5, Adam lr 2.5e-4 (eps 1e-5), max grad norm 0.5, normalised advantages, unclipped value
+    loss (``value_clip=None``), aux coefficients 0.25 each (Marza et al.), chunks of 10 updates.
+    ``linear_decay`` decays the lr and the policy clip linearly to 0 (the clip floored at
+    1e-3); the value clip never decays. ``update_threads`` is torch's thread count during the
+    update only (collection keeps the caller's, one thread in the trainers).
 
-    MultiON's ``ppo_multinav.yaml`` differs in: 18 envs, 2 epochs x 4 minibatches, max grad norm
-    0.2, no advantage normalisation, and a value loss clipped at the (decaying) policy clip,
-    which on unnormalised returns (10-45 in this env at the former reward scale 1.0) freezes
-    the critic as the clip shrinks.
+    The first baselines used 8 envs x 128 steps and 4 epochs x 2 minibatches: the same 1,024
+    frames and 8 gradient steps per update, but twice the forward/backward passes per frame
+    and half the batch per policy step while collecting (``benchmarks/nav_ppo_speed.py``
+    measures both, and Success against frames for both, side by side).
+
+    MultiON's ``ppo_multinav.yaml`` differs in: 18 envs x 128 steps, max grad norm 0.2, no
+    advantage normalisation, and a value loss clipped at the (decaying) policy clip, which on
+    unnormalised returns (10-45 in this env at the former reward scale 1.0) freezes the critic
+    as the clip shrinks.
     """
 
-    num_envs: int = 8
-    rollout_len: int = 128
-    epochs: int = 4
-    num_minibatches: int = 2
+    num_envs: int = 16
+    rollout_len: int = 64
+    epochs: int = 2
+    num_minibatches: int = 4
     clip: float = 0.2
     gamma: float = 0.99
     gae_lambda: float = 0.95
@@ -70,9 +77,13 @@ class PPOConfig:
     aux_direction_coef: float = 0.25
     aux_distance_coef: float = 0.25
     chunk_updates: int = 10
+    update_threads: int = 1
 
     def __post_init__(self) -> None:
-        positive_ints = ("num_envs", "rollout_len", "epochs", "num_minibatches", "chunk_updates")
+        positive_ints = (
+            "num_envs", "rollout_len", "epochs", "num_minibatches", "chunk_updates",
+            "update_threads",
+        )
         for key in positive_ints:
             v = getattr(self, key)
             if not isinstance(v, int) or isinstance(v, bool) or v < 1:
@@ -111,9 +122,15 @@ class PPOConfig:
 
 def make_vector_env(make_env: EnvFactory, num_envs: int) -> gym.vector.SyncVectorEnv:
     """Synchronous vector env in SAME_STEP autoreset mode: a finished env is reset inside the
-    same ``step`` call, its last observation/info moving to ``final_obs`` / ``final_info``."""
+    same ``step`` call, its last observation/info moving to ``final_obs`` / ``final_info``.
+
+    ``copy=False``: the returned observations are the vector env's own buffers, overwritten by
+    the next ``step`` (the trainers copy them into the rollout storage or consume them first).
+    Subprocess envs (``AsyncVectorEnv``) were measured 3-6x slower here: one step of this env
+    is ~0.2 ms, less than the inter-process round trip."""
     return gym.vector.SyncVectorEnv(
         [make_env for _ in range(num_envs)],
+        copy=False,
         autoreset_mode=gym.vector.AutoresetMode.SAME_STEP,
     )
 
@@ -401,7 +418,20 @@ class PPOTrainer:
         adv = self.storage.advantages
         adv_mean, adv_std = float(adv.mean()), float(adv.std())
         sums: dict[str, float] = {}
-        n = 0
+        threads = torch.get_num_threads()
+        torch.set_num_threads(cfg.update_threads)
+        try:
+            self._epochs(clip, adv_mean, adv_std, sums)
+        finally:
+            torch.set_num_threads(threads)
+        n = cfg.epochs * cfg.num_minibatches
+        stats = {k: v / n for k, v in sums.items()}
+        stats["lr"] = cfg.lr * frac
+        return stats
+
+    def _epochs(self, clip: float, adv_mean: float, adv_std: float, sums: dict[str, float]) -> None:
+        """The PPO epochs of one update; adds each minibatch's losses into ``sums``."""
+        cfg = self.cfg
         for _ in range(cfg.epochs):
             for mb in self.storage.minibatches(cfg.num_minibatches, self.generator):
                 out = self.losses(mb, clip, adv_mean, adv_std)
@@ -412,10 +442,6 @@ class PPOTrainer:
                 for k, v in out.items():
                     sums[k] = sums.get(k, 0.0) + float(v.detach())
                 sums["grad_norm"] = sums.get("grad_norm", 0.0) + float(gn)
-                n += 1
-        stats = {k: v / n for k, v in sums.items()}
-        stats["lr"] = cfg.lr * frac
-        return stats
 
     # ----------------------------------------------------------------- train
     def train_update(self) -> dict[str, float]:

@@ -208,7 +208,9 @@ def test_short_ppo_run_beats_random_policy() -> None:
     # whole toy task, so the FOUND-averse initial policy needs 60 constant-lr updates here
     # (success 0.97) where a uniform one needed 40 decayed ones (at 40: 0.24 instead of 0.95).
     pol = make_policy("nomap", seed=0)
-    cfg = PPOConfig(num_envs=8, rollout_len=32, num_minibatches=2, lr=5e-3, linear_decay=False)
+    cfg = PPOConfig(
+        num_envs=8, rollout_len=32, epochs=4, num_minibatches=2, lr=5e-3, linear_decay=False
+    )
     tr = PPOTrainer(toy, pol, cfg, seed=0, total_updates=60)
     tr.train()
     tr.close()
