@@ -1,19 +1,26 @@
-"""MultiON baselines on unseen test layouts: NoMap, OracleMap, OracleEgoMap, OracleEgoMap+aux.
+"""MultiON baselines at a real frame budget: NoMap, OracleMap, OracleEgoMap, OracleEgoMap+aux.
 
-Each (agent, task, seed) cell trains PPO + GRU for a fixed frame budget on the training layouts,
-then evaluates on the ``test`` and ``test_family`` splits (Success / Progress / SPL / PPL). A cell
-is appended to ``benchmarks/results/nav_baselines.csv`` as soon as it finishes and skipped on a
-rerun, so the sweep is resumable; ``nav_baselines.md`` (mean ± std over seeds) is rewritten after
-every cell. Same seed → same numbers.
+Each (agent, task, seed) cell trains PPO + GRU on the training layouts with ``train_seed`` (the
+code path of ``tbro run navigation``) and is evaluated at every *milestone* of ``--milestones``
+(frames) on ``--eval-episodes`` episodes of the unseen ``test`` layouts and of the held-out
+``test_family`` (BSP) layouts — Success / Progress / SPL / PPL. The learning rate is constant,
+so training to a later milestone continues the same run (chunked PPO: training on from a
+milestone's checkpoint gives the same parameters as one uninterrupted run), and the budget can be
+raised later without retraining. The training-layout Success near each milestone (episodes of
+the last ``--plateau-window`` frames) shows whether the curve has flattened.
 
-Fixed setup (the defaults below): 65,536 frames per cell (64 PPO updates of 8 envs x 128 steps,
-4 epochs x 2 minibatches, GRU 128), 11x11-cell houses (20 training layouts), m = 2 of k = 8
-objects, 200-step limit, 100 evaluation episodes per split. Because the budget is only 64 updates
-(MultiON trains for ~300k), the learning rate is 1e-3 without linear decay instead of MultiON's
-2.5e-4 decayed to 0: at 2.5e-4 the return did not move within 32 updates in a probe.
+Resumable at every level: ``<csv stem>_run/<agent>_<task>_seed<S>/`` holds the checkpoint
+(every chunk of 10 PPO updates), ``policy_<frames>.pt`` per milestone and the learning curve; a
+(cell, milestone) already in the CSV is skipped. Rows carry commit, code and config hash and
+versions; rows of other code are refused (use a new ``--out``). Same seed -> same numbers.
 
-    python benchmarks/nav_baselines.py                 # the full table (about 1 h of one core)
-    python benchmarks/nav_baselines.py --table-only    # print the table from the CSV
+Defaults: 17x17 houses (20 training layouts), m = 2 of k = 8 objects, 500-step limit, PPO
+defaults of ``PPOConfig`` (16 envs x 64 steps, 2 epochs x 4 minibatches), lr 2.5e-4 constant,
+milestones 0.25M / 0.5M / 1M / 2M frames, 500 evaluation episodes per split.
+
+    python benchmarks/nav_baselines.py                           # every cell, seed-major
+    python benchmarks/nav_baselines.py --agents oracleegomap --tasks smon --seeds 0
+    python benchmarks/nav_baselines.py --table-only              # table + curves from the CSV
 """
 
 from __future__ import annotations
@@ -27,11 +34,14 @@ from typing import Any
 import numpy as np
 import torch
 
+from tbro.io import atomic_torch_save, atomic_write_csv, atomic_write_text
+from tbro.provenance import provenance
 from tbro_domains.navigation.agents import PolicyConfig, PPOConfig
 from tbro_domains.navigation.train import (
     METRICS,
     evaluate_splits,
     make_env_factory,
+    total_updates_for,
     train_seed,
 )
 
@@ -53,212 +63,236 @@ def read_rows(path: Path) -> list[dict[str, str]]:
         return list(csv.DictReader(fh))
 
 
-def append_rows(path: Path, new: list[dict[str, Any]]) -> None:
-    """Append rows, rewriting the file atomically (a crash never leaves half a cell)."""
-    from tbro.io import atomic_write_csv
-
-    atomic_write_csv(path, read_rows(path) + new)
-
-
-def done_cells(rows: list[dict[str, str]]) -> set[tuple[str, str, int]]:
-    have: dict[tuple[str, str, int], set[str]] = {}
-    for r in rows:
-        have.setdefault((r["agent"], r["task"], int(r["seed"])), set()).add(r["split"])
-    return {c for c, s in have.items() if set(SPLITS) <= s}
+def setting(args: argparse.Namespace) -> dict[str, Any]:
+    """Everything a cell's training depends on besides (agent, task, seed)."""
+    return {
+        "m": args.m, "k": args.k, "max_steps": args.max_steps, "size": args.size,
+        "n_train_layouts": args.n_train_layouts, "layout_family": args.layout_family,
+        "lr": args.lr, "crop_size": args.crop_size, "hidden": args.hidden,
+        "ppo": {"num_envs": args.num_envs, "rollout_len": args.rollout_len},
+    }
 
 
-def table(rows: list[dict[str, str]]) -> str:
-    """Markdown table: mean ± std over seeds of each metric, per (split, task, agent)."""
-    groups: dict[tuple[str, str, str], list[dict[str, str]]] = {}
-    for r in rows:
-        groups.setdefault((r["split"], r["task"], r["agent"]), []).append(r)
-    order = list(AGENT_NAMES)
-    lines = [
-        "| split | task | agent | seeds | frames | "
-        + " | ".join(m.upper() if len(m) == 3 else m.capitalize() for m in METRICS)
-        + " |",
-        "|---|---|---|---|---|" + "---|" * len(METRICS),
-    ]
-    for split, task, agent in sorted(
-        groups, key=lambda g: (SPLITS.index(g[0]), g[1], order.index(g[2]))
-    ):
-        rs = groups[(split, task, agent)]
-        cells = []
-        for m in METRICS:
-            v = np.array([float(r[f"{m}_mean"]) for r in rs])
-            cells.append(f"{v.mean():.3f} ± {v.std():.3f}")
-        frames = ",".join(sorted({r["frames"] for r in rs}))
-        name = AGENT_NAMES.get(agent, agent)
-        lines.append(
-            f"| {split} | {task} | {name} | {len(rs)} | {frames} | " + " | ".join(cells) + " |"
-        )
-    return "\n".join(lines)
+def milestone_updates(frames: int, ppo: PPOConfig) -> int:
+    """PPO updates of a milestone, rounded up to whole chunks (so it can be resumed from)."""
+    n = total_updates_for(frames, ppo)
+    return -(-n // ppo.chunk_updates) * ppo.chunk_updates
 
 
-def setup(args: argparse.Namespace) -> str:
-    return (
-        f"MultiON baselines: {args.frames:,} frames per cell, {args.num_envs} envs x "
-        f"{args.rollout_len} steps, lr {args.lr:g}"
-        f"{' constant' if args.constant_lr else ' linearly decayed'}, GRU {args.hidden}, "
-        f"{args.size}x{args.size} houses ({args.n_train_layouts} train layouts), m={args.m}, "
-        f"k={args.k}, max_steps {args.max_steps}, {args.eval_episodes} eval episodes per split "
-        "(sampled actions). Cells: mean ± std over seeds of the per-seed means."
-    )
+def plateau_success(curve: list[dict[str, Any]], frames: int, window: int) -> float:
+    """Episode-weighted training Success over the updates in (frames - window, frames]."""
+    rs = [r for r in curve if frames - window < r["frames"] <= frames]
+    n = np.array([r["episodes"] for r in rs], dtype=float)
+    s = np.array([r.get("ep_success", np.nan) for r in rs], dtype=float)
+    ok = n > 0
+    return float((s[ok] * n[ok]).sum() / n[ok].sum()) if ok.any() else float("nan")
 
 
-def run_cell(agent: str, task: str, seed: int, args: argparse.Namespace) -> tuple[list, list]:
+def run_cell(
+    agent: str, task: str, seed: int, milestones: list[int], done: set[int],
+    args: argparse.Namespace,
+) -> None:
+    """Train (resuming) to each milestone not in ``done``; evaluate and append its rows."""
     env_args = dict(
-        m=args.m,
-        k=args.k,
-        max_steps=args.max_steps,
-        crop_size=args.crop_size,
+        m=args.m, k=args.k, max_steps=args.max_steps, crop_size=args.crop_size,
         env_kwargs={"size": args.size, "n_train_layouts": args.n_train_layouts,
                     "layout_family": args.layout_family},
     )
     make_train = make_env_factory(agent, task, split="train", **env_args)
-    ppo = PPOConfig(
-        num_envs=args.num_envs,
-        rollout_len=args.rollout_len,
-        lr=args.lr,
-        linear_decay=not args.constant_lr,
-    )
-    t0 = time.perf_counter()
-    policy, rows = train_seed(
-        agent, make_train, PolicyConfig(hidden=args.hidden), ppo, args.frames, seed
-    )
-    train_s = time.perf_counter() - t0
     factories = {s: make_env_factory(agent, task, split=s, **env_args) for s in SPLITS}
-    t1 = time.perf_counter()
-    _, summary = evaluate_splits(policy, factories, args.eval_episodes, seed=1000 + seed)
-    eval_s = time.perf_counter() - t1
-    tail = rows[-8:]
-    train_ret = float(np.nanmean([r.get("ep_return", np.nan) for r in tail]))
-    train_succ = float(np.nanmean([r.get("ep_success", np.nan) for r in tail]))
-    out = []
-    for split in SPLITS:
-        s = summary[split]
-        out.append(
-            {
-                "agent": agent,
-                "task": task,
-                "m": args.m,
-                "k": args.k,
-                "seed": seed,
-                "split": split,
-                "frames": rows[-1]["frames"],
-                "max_steps": args.max_steps,
-                "size": args.size,
-                "lr": args.lr,
-                "eval_episodes": int(s["episodes"]),
-                **{
-                    f"{m}_{st}": s[f"{m}_{st}"]
-                    for m in METRICS + ("return",)
-                    for st in ("mean", "std")
-                },
-                "train_return_last8": train_ret,
-                "train_success_last8": train_succ,
-                "train_seconds": round(train_s, 1),
-                "eval_seconds": round(eval_s, 1),
-                "train_fps": round(rows[-1]["frames"] / train_s, 1),
-            }
-        )
-    curve = [
-        {"agent": agent, "task": task, "seed": seed, **{k: r.get(k, "") for k in CURVE_KEYS}}
-        for r in rows
+    ppo = PPOConfig(num_envs=args.num_envs, rollout_len=args.rollout_len, lr=args.lr,
+                    linear_decay=False)
+    pol_cfg = PolicyConfig(hidden=args.hidden)
+    cfg = {**setting(args), "agent": agent, "task": task}
+    run_dir = args.out.with_name(args.out.stem + "_run") / f"{agent}_{task}_seed{seed}"
+    for frames in milestones:
+        if frames in done:
+            continue
+        n_updates = milestone_updates(frames, ppo)
+        t0 = time.perf_counter()
+        policy, curve = train_seed(agent, make_train, pol_cfg, ppo,
+                                   n_updates * ppo.frames_per_update, seed, run_dir=run_dir,
+                                   meta=cfg)
+        train_s = time.perf_counter() - t0
+        atomic_torch_save(policy.state_dict(), run_dir / f"policy_{frames}.pt")
+        t1 = time.perf_counter()
+        _, summary = evaluate_splits(policy, factories, args.eval_episodes, seed=1000 + seed)
+        eval_s = time.perf_counter() - t1
+        trained = curve[-1]["frames"]
+        base = {
+            "agent": agent, "task": task, "seed": seed, "milestone": frames,
+            "frames": trained, "m": args.m, "k": args.k, "max_steps": args.max_steps,
+            "size": args.size, "layout_family": args.layout_family, "lr": args.lr,
+            "train_success_window": round(plateau_success(curve, trained, args.plateau_window),
+                                          4),
+            "train_seconds_since_last": round(train_s, 1), "eval_seconds": round(eval_s, 1),
+        }
+        new = []
+        for split in SPLITS:
+            s = summary[split]
+            new.append({
+                **base, "split": split, "eval_episodes": int(s["episodes"]),
+                **{f"{m}_{st}": s[f"{m}_{st}"] for m in METRICS + ("return",)
+                   for st in ("mean", "std")},
+                **provenance(cfg),
+            })
+        atomic_write_csv(args.out, read_rows(args.out) + new)
+        curves_path = args.out.with_name(args.out.stem + "_curves.csv")
+        old = [r for r in read_rows(curves_path)
+               if (r["agent"], r["task"], int(r["seed"])) != (agent, task, seed)]
+        atomic_write_csv(curves_path, old + [
+            {"agent": agent, "task": task, "seed": seed,
+             **{k: r.get(k, "") for k in CURVE_KEYS}} for r in curve
+        ])
+        t = summary["test"]
+        print(f"{agent:17s} {task} seed {seed} @ {trained:,} frames: test success "
+              f"{t['success_mean']:.3f} spl {t['spl_mean']:.3f} | train success (window) "
+              f"{base['train_success_window']:.3f} | {train_s:.0f} s train, {eval_s:.0f} s eval",
+              flush=True)
+        write_report(args)
+
+
+def table(rows: list[dict[str, str]]) -> str:
+    """Markdown: mean ± std over seeds per (split, task, agent) at each cell's last milestone
+    reached by every seed of the group."""
+    groups: dict[tuple[str, str, str], list[dict[str, str]]] = {}
+    for r in rows:
+        groups.setdefault((r["split"], r["task"], r["agent"]), []).append(r)
+    lines = [
+        "| split | task | agent | seeds | frames | train Success (window) | "
+        + " | ".join(m.upper() if len(m) == 3 else m.capitalize() for m in METRICS) + " |",
+        "|---|---|---|---|---|---|" + "---|" * len(METRICS),
     ]
-    return out, curve
+    order = list(AGENT_NAMES)
+    for key in sorted(groups, key=lambda g: (SPLITS.index(g[0]), g[1], order.index(g[2]))):
+        rs = groups[key]
+        by_seed: dict[str, set[int]] = {}
+        for r in rs:
+            by_seed.setdefault(r["seed"], set()).add(int(r["milestone"]))
+        common = set.intersection(*by_seed.values())
+        if not common:
+            continue
+        ms = max(common)
+        sel = [r for r in rs if int(r["milestone"]) == ms]
+        cells = []
+        for m in METRICS:
+            v = np.array([float(r[f"{m}_mean"]) for r in sel])
+            cells.append(f"{v.mean():.3f} ± {v.std():.3f}")
+        tr = np.array([float(r["train_success_window"]) for r in sel])
+        lines.append(
+            f"| {key[0]} | {key[1]} | {AGENT_NAMES.get(key[2], key[2])} | {len(sel)} | "
+            f"{ms:,} | {tr.mean():.3f} ± {tr.std():.3f} | " + " | ".join(cells) + " |"
+        )
+    return "\n".join(lines)
+
+
+def describe(args: argparse.Namespace) -> str:
+    return (
+        f"MultiON baselines: PPO + GRU {args.hidden}, {args.num_envs} envs x {args.rollout_len} "
+        f"steps, 2 epochs x 4 minibatches, lr {args.lr:g} constant, {args.size}x{args.size} "
+        f"{args.layout_family} layouts ({args.n_train_layouts} train), m={args.m}, k={args.k}, "
+        f"max_steps {args.max_steps}, {args.eval_episodes} eval episodes per split (sampled "
+        "actions). Cells: mean ± std over seeds of the per-seed means, at the largest milestone "
+        "every listed seed has reached; train Success (window) = training-episode Success over "
+        f"the last {args.plateau_window:,} frames before the milestone."
+    )
+
+
+def write_report(args: argparse.Namespace) -> None:
+    rows = read_rows(args.out)
+    text = describe(args) + "\n\n" + table(rows) + "\n"
+    if rows:
+        text += (f"\ncommit {', '.join(sorted({r['commit'] for r in rows}))}, code_hash "
+                 f"{rows[0]['code_hash']}\n")
+    atomic_write_text(args.out.with_suffix(".md"), text)
+    curves = read_rows(args.out.with_name(args.out.stem + "_curves.csv"))
+    if curves:
+        plot_curves(curves, args.out.with_name(args.out.stem + "_curves.png"))
+
+
+def plot_curves(curves: list[dict[str, str]], path: Path, bins: int = 40) -> None:
+    """Training-episode Success against frames, one panel per task, one line per agent
+    (episode-weighted mean over seeds in each frame bin)."""
+    from tbro.report import pyplot, save_figure
+
+    plt = pyplot()
+    tasks = sorted({r["task"] for r in curves})
+    fig, axes = plt.subplots(1, len(tasks), figsize=(5.5 * len(tasks), 3.6), squeeze=False)
+    top = max(float(r["frames"]) for r in curves)
+    edges = np.linspace(0, top, bins + 1)
+    for ax, task in zip(axes[0], tasks, strict=True):
+        for agent in AGENT_NAMES:
+            rs = [r for r in curves if r["task"] == task and r["agent"] == agent]
+            if not rs:
+                continue
+            f = np.array([float(r["frames"]) for r in rs])
+            n = np.array([float(r["episodes"] or 0) for r in rs])
+            s = np.array([float(r["ep_success"]) if r["ep_success"] not in ("", "nan") else 0.0
+                          for r in rs])
+            b = np.clip(np.digitize(f, edges) - 1, 0, bins - 1)
+            num = np.bincount(b, s * n, bins)
+            den = np.bincount(b, n, bins)
+            ok = den > 0
+            seeds = len({r["seed"] for r in rs})
+            ax.plot(0.5 * (edges[1:] + edges[:-1])[ok], num[ok] / den[ok],
+                    label=f"{AGENT_NAMES[agent]} ({seeds} seed{'s' * (seeds > 1)})")
+        ax.set_title(task.upper().replace("MON", "-MON"))
+        ax.set_xlabel("frames")
+        ax.set_ylabel("training-episode Success")
+        ax.set_ylim(0, 1)
+        ax.legend(fontsize=8)
+    fig.tight_layout()
+    save_figure(fig, path)
 
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
-    p.add_argument("--agents", default=",".join(AGENT_NAMES))
+    p.add_argument("--agents", default="oracleegomap,oracleegomap_aux,oraclemap,nomap")
     p.add_argument("--tasks", default="smon,umon")
     p.add_argument("--seeds", default="0,1,2")
-    p.add_argument("--frames", type=int, default=65_536)
+    p.add_argument("--milestones", default="250000,500000,1000000,2000000")
     p.add_argument("--m", type=int, default=2)
     p.add_argument("--k", type=int, default=8)
-    p.add_argument("--max-steps", type=int, default=200)
-    p.add_argument("--size", type=int, default=11, help="house size in cells (env default 17)")
+    p.add_argument("--max-steps", type=int, default=500)
+    p.add_argument("--size", type=int, default=17)
     p.add_argument("--n-train-layouts", type=int, default=20)
-    p.add_argument(
-        "--layout-family", default="rooms", choices=("house", "rooms"),
-        help="train/val/test layout generator (committed 11x11 results: 'rooms'; env default 'house')",
-    )
-    p.add_argument("--lr", type=float, default=1e-3)
-    p.add_argument(
-        "--constant-lr",
-        action=argparse.BooleanOptionalAction,
-        default=True,
-        help="no linear lr / clip decay (the budget is only 64 updates)",
-    )
+    p.add_argument("--layout-family", default="house", choices=("house", "rooms"))
+    p.add_argument("--lr", type=float, default=2.5e-4)
     p.add_argument("--crop-size", type=int, default=15)
     p.add_argument("--hidden", type=int, default=128)
-    p.add_argument("--num-envs", type=int, default=8)
-    p.add_argument("--rollout-len", type=int, default=128)
-    p.add_argument("--eval-episodes", type=int, default=100)
+    p.add_argument("--num-envs", type=int, default=PPOConfig.num_envs)
+    p.add_argument("--rollout-len", type=int, default=PPOConfig.rollout_len)
+    p.add_argument("--eval-episodes", type=int, default=500)
+    p.add_argument("--plateau-window", type=int, default=100_000)
     p.add_argument("--out", type=Path, default=RESULTS / "nav_baselines.csv")
-    p.add_argument("--table-only", action="store_true", help="rewrite the .md table and print it")
-    p.add_argument(
-        "--skip-from",
-        default="",
-        help="comma-separated CSVs of cells done elsewhere (a parallel worker), skipped here",
-    )
-    p.add_argument(
-        "--merge",
-        default="",
-        help="comma-separated worker CSVs (and their _curves) "
-        "whose cells are appended to --out, then the table is rewritten",
-    )
+    p.add_argument("--table-only", action="store_true", help="rewrite the .md table and plot")
     args = p.parse_args()
     torch.set_num_threads(1)
-    out: Path = args.out
-    md = out.with_suffix(".md")
-    curves = out.with_name(out.stem + "_curves.csv")
-    from tbro.io import atomic_write_text
-
-    if args.merge:
-        have = done_cells(read_rows(out))
-        for other in [Path(x) for x in args.merge.split(",")]:
-            rows = [
-                r for r in read_rows(other) if (r["agent"], r["task"], int(r["seed"])) not in have
-            ]
-            cells = {(r["agent"], r["task"], int(r["seed"])) for r in rows}
-            oc = other.with_name(other.stem + "_curves.csv")
-            append_rows(out, rows)
-            append_rows(
-                curves,
-                [r for r in read_rows(oc) if (r["agent"], r["task"], int(r["seed"])) in cells],
-            )
-            have |= cells
-    if args.table_only or args.merge:
-        text = setup(args) + "\n\n" + table(read_rows(out))
-        atomic_write_text(md, text + "\n")
-        print(text)
+    if args.table_only:
+        write_report(args)
+        print(args.out.with_suffix(".md").read_text())
         return
-    elsewhere: set[tuple[str, str, int]] = set()
-    for other in [Path(x) for x in args.skip_from.split(",") if x]:
-        elsewhere |= done_cells(read_rows(other))
-
+    milestones = sorted(int(float(x)) for x in args.milestones.split(","))
+    code = provenance()["code_hash"]
+    other = {r["code_hash"] for r in read_rows(args.out)} - {code}
+    if other:
+        raise SystemExit(f"{args.out} holds rows of other code (code_hash {sorted(other)}, this "
+                         f"is {code}): never mix code versions in one table; use a new --out")
     for seed in [int(s) for s in args.seeds.split(",")]:
         for task in args.tasks.split(","):
             for agent in args.agents.split(","):
-                if (agent, task, seed) in done_cells(read_rows(out)) | elsewhere:
-                    print(f"skip {agent} {task} seed {seed} (already in {out.name})", flush=True)
+                done = {int(r["milestone"]) for r in read_rows(args.out)
+                        if (r["agent"], r["task"], int(r["seed"])) == (agent, task, seed)
+                        and {x["split"] for x in read_rows(args.out)
+                             if (x["agent"], x["task"], x["seed"], x["milestone"])
+                             == (r["agent"], r["task"], r["seed"], r["milestone"])}
+                        >= set(SPLITS)}
+                if set(milestones) <= done:
+                    print(f"skip {agent} {task} seed {seed} (every milestone done)", flush=True)
                     continue
-                t0 = time.perf_counter()
-                rows, curve = run_cell(agent, task, seed, args)
-                append_rows(curves, curve)
-                append_rows(out, rows)
-                atomic_write_text(md, setup(args) + "\n\n" + table(read_rows(out)) + "\n")
-                r = rows[0]
-                print(
-                    f"{agent:17s} {task} seed {seed}: test success {r['success_mean']:.3f} "
-                    f"progress {r['progress_mean']:.3f} spl {r['spl_mean']:.3f} "
-                    f"ppl {r['ppl_mean']:.3f} ({time.perf_counter() - t0:.0f} s, "
-                    f"{r['train_fps']} fps)",
-                    flush=True,
-                )
-    print(table(read_rows(out)))
+                run_cell(agent, task, seed, milestones, done, args)
+    write_report(args)
+    print(args.out.with_suffix(".md").read_text())
 
 
 if __name__ == "__main__":

@@ -1,12 +1,23 @@
-"""PPO + GRU training throughput (frames/s) for each MultiON agent on this machine (1 thread).
+"""PPO + GRU training throughput (frames/s) before and after the speed-up, side by side.
 
-For every agent: one warm-up update, then ``--updates`` timed PPO updates (rollout collection
-on ``tbro/MultiON-v0`` + the PPO epochs). Prints a table and writes
-``benchmarks/results/nav_ppo_speed.{json,md}``. The 1-minute load average is recorded because
-the machine is shared: with a load above the core count the wall-clock numbers are lower bounds,
-and frames per CPU-second (process time, 1 thread) is the figure that transfers to an idle core.
+For every agent, every setup of ``SETUPS`` gets its own trainer (same seed, same envs); after one
+warm-up update each, the timed PPO updates (rollout collection on ``tbro/MultiON-v0`` + the PPO
+epochs) are *interleaved* round-robin across the setups, so a load change on the shared machine
+hits all of them alike, and each setup's ratio to ``before`` is measured in the same run.
 
-    python benchmarks/nav_ppo_speed.py [--updates 3] [--hidden 128]
+- ``before``: the first baselines' setup: 8 envs x 128 steps, 4 epochs x 2 minibatches,
+  encoders with strides (2, 2, 1) / (1, 2, 2), 1 thread;
+- ``+encoders``: strides (2, 2) for both encoders (about half the conv FLOPs per frame);
+- ``+epochs``: and MultiON's 2 epochs x 4 minibatches (same 8 gradient steps, half the passes);
+- ``after``: and 16 envs x 64 steps (twice the batch per policy step while collecting) = the
+  defaults of ``PPOConfig`` / ``PolicyConfig``, 1 thread;
+- ``after+2threads``: the same with ``update_threads=2`` (only useful on an idle machine).
+
+The 1-minute load average is recorded (the machine is shared: with a load above the core count
+the absolute numbers are lower bounds; the ratios are what this benchmark is for). Whether the
+faster setup learns as much per frame is ``benchmarks/nav_ppo_learning.py``.
+
+    python benchmarks/nav_ppo_speed.py [--updates 4] [--agents oracleegomap]
 """
 
 from __future__ import annotations
@@ -16,6 +27,7 @@ import os
 import platform
 import time
 from pathlib import Path
+from typing import Any
 
 import torch
 
@@ -24,73 +36,113 @@ from tbro_domains.navigation.train import build_policy, make_env_factory
 
 RESULTS = Path(__file__).resolve().parent / "results"
 
+OLD_PPO = {"num_envs": 8, "rollout_len": 128, "epochs": 4, "num_minibatches": 2}
+OLD_ENC = {"visual_strides": (2, 2, 1), "map_strides": (1, 2, 2)}
+#: setup -> (PPOConfig overrides, PolicyConfig overrides)
+SETUPS: dict[str, tuple[dict[str, Any], dict[str, Any]]] = {
+    "before": (OLD_PPO, OLD_ENC),
+    "+encoders": (OLD_PPO, {}),
+    "+epochs": ({"num_envs": 8, "rollout_len": 128}, {}),
+    "after": ({}, {}),
+    "after+2threads": ({"update_threads": 2}, {}),
+}
 
-def measure(agent: str, args: argparse.Namespace) -> dict[str, float | str | int]:
-    make = make_env_factory(agent, args.task, m=2, k=8, split="train", max_steps=250, crop_size=15)
-    policy = build_policy(agent, make, PolicyConfig(hidden=args.hidden), seed=0)
-    ppo = PPOConfig(num_envs=args.num_envs, rollout_len=args.rollout_len)
-    tr = PPOTrainer(make, policy, ppo, seed=0, total_updates=args.updates + 1)
+
+class Timed:
+    """One setup's trainer and its accumulated timings."""
+
+    def __init__(self, agent: str, setup: str, args: argparse.Namespace) -> None:
+        ppo_kw, pol_kw = SETUPS[setup]
+        make = make_env_factory(agent, args.task, m=2, k=8, split="train", max_steps=250,
+                                crop_size=15)
+        self.policy = build_policy(agent, make, PolicyConfig(hidden=args.hidden, **pol_kw), 0)
+        self.ppo = PPOConfig(**ppo_kw)
+        self.tr = PPOTrainer(make, self.policy, self.ppo, seed=0,
+                             total_updates=args.updates + 1)
+        self.tr.train_update()  # warm-up (and the first chunk's env reset)
+        self.collect = self.update = self.cpu = 0.0
+        self.frames = 0
+
+    def step(self) -> None:
+        cpu0, t0 = time.process_time(), time.perf_counter()
+        self.tr.collect()
+        t1 = time.perf_counter()
+        self.tr.update()
+        t2 = time.perf_counter()
+        self.tr.update_idx += 1
+        self.collect += t1 - t0
+        self.update += t2 - t1
+        self.cpu += time.process_time() - cpu0
+        self.frames += self.ppo.frames_per_update
+
+
+def measure(agent: str, args: argparse.Namespace) -> list[dict[str, Any]]:
+    names = [s for s in SETUPS if s in args.setups.split(",")]
+    runs = {s: Timed(agent, s, args) for s in names}
     try:
-        tr.train_update()  # warm-up
-        t_collect = t_update = 0.0
-        cpu0 = time.process_time()
         for _ in range(args.updates):
-            t0 = time.perf_counter()
-            tr.collect()
-            t1 = time.perf_counter()
-            tr.update()
-            t2 = time.perf_counter()
-            tr.update_idx += 1
-            t_collect += t1 - t0
-            t_update += t2 - t1
-        cpu = time.process_time() - cpu0
+            for s in names:
+                runs[s].step()
     finally:
-        tr.close()
-    frames = args.updates * ppo.frames_per_update
-    return {
-        "agent": agent,
-        "params": sum(p.numel() for p in policy.parameters()),
-        "frames_per_s": round(frames / (t_collect + t_update), 1),
-        "frames_per_cpu_s": round(frames / cpu, 1),
-        "collect_frames_per_s": round(frames / t_collect, 1),
-        "update_s_per_rollout": round(t_update / args.updates, 3),
-        "load_avg_1min": round(os.getloadavg()[0], 2),
-    }
+        for r in runs.values():
+            r.tr.close()
+    base = runs[names[0]]
+    base_fps = base.frames / (base.collect + base.update)
+    out = []
+    for s, r in runs.items():
+        fps = r.frames / (r.collect + r.update)
+        out.append({
+            "agent": agent,
+            "setup": s,
+            "params": sum(p.numel() for p in r.policy.parameters()),
+            "frames_per_s": round(fps, 1),
+            f"ratio_to_{names[0]}": round(fps / base_fps, 2),
+            "frames_per_cpu_s": round(r.frames / r.cpu, 1),
+            "collect_s_per_1k_frames": round(r.collect / r.frames * 1024, 3),
+            "update_s_per_1k_frames": round(r.update / r.frames * 1024, 3),
+        })
+    return out
 
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     p.add_argument("--agents", default=",".join(AGENTS))
+    p.add_argument("--setups", default=",".join(SETUPS))
     p.add_argument("--task", default="smon")
-    p.add_argument("--updates", type=int, default=3)
+    p.add_argument("--updates", type=int, default=4, help="timed updates per setup")
     p.add_argument("--hidden", type=int, default=128)
-    p.add_argument("--num-envs", type=int, default=8)
-    p.add_argument("--rollout-len", type=int, default=128)
     p.add_argument("--out", type=Path, default=RESULTS / "nav_ppo_speed.json")
     args = p.parse_args()
     torch.set_num_threads(1)
     from tbro.io import atomic_write_json, atomic_write_text
+    from tbro.provenance import provenance
 
-    rows = [measure(a, args) for a in args.agents.split(",")]
+    load0 = os.getloadavg()[0]
+    rows = [r for a in args.agents.split(",") for r in measure(a, args)]
+    load1 = os.getloadavg()[0]
+    ratio = next(k for k in rows[0] if k.startswith("ratio_to_"))
     setup = (
-        f"{args.num_envs} envs x {args.rollout_len} steps, 4 epochs x 2 minibatches, GRU "
-        f"{args.hidden}, S-MON m=2 k=8, torch {torch.__version__}, 1 thread, "
-        f"{os.cpu_count()} cores, {platform.processor() or platform.machine()}"
+        f"S-MON m=2 k=8, 17x17 houses, GRU {args.hidden}, {args.updates} timed updates per "
+        f"setup (interleaved), torch {torch.__version__}, collection on 1 thread, "
+        f"{os.cpu_count()} cores, {platform.processor() or platform.machine()}, 1-min load "
+        f"average {load0:.2f} at the start, {load1:.2f} at the end"
     )
     lines = [
-        "| agent | params | frames/s (wall) | frames / CPU-s | collect frames/s (wall) | "
-        "update s / rollout | load avg |",
-        "|---|---|---|---|---|---|---|",
+        f"| agent | setup | params | frames/s (wall) | {ratio.replace('_', ' ')} | "
+        "frames / CPU-s | collect s / 1k frames | update s / 1k frames |",
+        "|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         lines.append(
-            f"| {r['agent']} | {r['params']:,} | {r['frames_per_s']} | {r['frames_per_cpu_s']} | "
-            f"{r['collect_frames_per_s']} | {r['update_s_per_rollout']} | "
-            f"{r['load_avg_1min']} |"
+            f"| {r['agent']} | {r['setup']} | {r['params']:,} | {r['frames_per_s']} | "
+            f"{r[ratio]} | {r['frames_per_cpu_s']} | {r['collect_s_per_1k_frames']} | "
+            f"{r['update_s_per_1k_frames']} |"
         )
-    md = "\n".join(lines) + f"\n\n{setup}\n"
+    prov = provenance({"agents": args.agents, "setups": args.setups, "updates": args.updates})
+    md = "\n".join(lines) + f"\n\n{setup}\n\ncommit {prov['commit']}, code_hash {prov['code_hash']}\n"
     print(md)
-    atomic_write_json(args.out, {"setup": setup, "updates_timed": args.updates, "rows": rows})
+    atomic_write_json(args.out, {"setup": setup, "updates_timed": args.updates, "rows": rows,
+                                 **prov})
     atomic_write_text(args.out.with_suffix(".md"), md)
 
 

@@ -29,12 +29,15 @@ from tbro_domains.navigation.train import (
 def run_config(run_dir: str | Path) -> NavigationConfig:
     """The :class:`NavigationConfig` a run folder was trained with (``config.json``). Folders
     written before the ``"house"`` layout family existed have no ``layout_family``: they were
-    trained on ``"rooms"`` layouts, so that is what they are evaluated on."""
+    trained on ``"rooms"`` layouts, so that is what they are evaluated on; folders from before
+    the encoder strides were configurable have none and used (2, 2, 1) / (1, 2, 2)."""
     cfg_path = Path(run_dir) / "config.json"
     if not cfg_path.exists():
         raise FileNotFoundError(f"{cfg_path} not found: not a navigation run folder")
     saved = json.loads(cfg_path.read_text())
     saved.setdefault("layout_family", "rooms")
+    saved.setdefault("visual_strides", [2, 2, 1])
+    saved.setdefault("map_strides", [1, 2, 2])
     return from_dict(NavigationConfig, saved)
 
 

@@ -42,9 +42,13 @@ def make_env_factory(
     env_kwargs: dict[str, Any] | None = None,
     render_mode: str | None = None,
 ) -> Callable[[], gym.Env]:
-    """A zero-argument constructor of ``tbro/MultiON-v0`` for the env-side ``agent`` input."""
-    env_agent, _, _ = agent_spec(agent)
+    """A zero-argument constructor of ``tbro/MultiON-v0`` for the env-side ``agent`` input.
+
+    The envs carry ``info["privileged"]`` only for agents with auxiliary heads (their labels)
+    unless ``env_kwargs`` sets ``privileged_info``: the other baselines never read it."""
+    env_agent, _, has_aux = agent_spec(agent)
     kwargs = dict(env_kwargs or {})
+    kwargs.setdefault("privileged_info", has_aux)
 
     def make() -> gym.Env:
         return gym.make(

@@ -104,7 +104,9 @@ class MultiONEnv(MiniGridEnv):
     (geodesic cells to it), seen (its cell has been revealed by the fog of war), direction
     (12 bins of 30 degrees clockwise from the heading, bin 0 centred straight ahead),
     distance_bin (floor of the Euclidean distance, clipped to n_distance_bins - 1), agent_pos,
-    agent_dir. On an episode's last step ``info["episode_metrics"]`` holds MultiON's metrics
+    agent_dir; absent with ``privileged_info=False`` (a quarter of a step's cost, with the
+    vector env's merging of it: the baselines without auxiliary heads never read it). On an
+    episode's last step ``info["episode_metrics"]`` holds MultiON's metrics
     (``metrics.episode_metrics``).
 
     Reward: slack_reward (-0.01) + distance_reward_scale * (d_{t-1} - d_t) to the current /
@@ -146,6 +148,7 @@ class MultiONEnv(MiniGridEnv):
         wrong_found_penalty: float = 0.0,
         min_start_distance: int | None = None,
         n_distance_bins: int = 35,
+        privileged_info: bool = True,
         render_mode: str | None = None,
         tile_size: int = 16,
     ) -> None:
@@ -163,7 +166,8 @@ class MultiONEnv(MiniGridEnv):
         success_radius R in cells under radius_metric; crop_size odd map side; n_distractors
         extra objects of non-goal categories; image_width / image_height / hfov / max_depth
         the camera; fog_fov (default hfov) / fog_radius the fog-of-war view cone;
-        min_start_distance the least start-to-goal geodesic (default floor(R) + 1).
+        min_start_distance the least start-to-goal geodesic (default floor(R) + 1);
+        privileged_info whether infos carry the ``privileged`` labels.
         """
         self.task = _require_choice("task", task, TASKS)
         self.agent = _require_choice("agent", agent, AGENTS)
@@ -204,6 +208,9 @@ class MultiONEnv(MiniGridEnv):
             min_start_distance = int(math.floor(self.success_radius)) + 1
         self.min_start_distance = _require_int("min_start_distance", min_start_distance, 0)
         tile_size = _require_int("tile_size", tile_size, 2)
+        if not isinstance(privileged_info, bool):
+            raise ValueError(f"privileged_info must be a bool, got {privileged_info!r}")
+        self.privileged_info = privileged_info
 
         if layouts is None:
             size = _require_int("size", size, 9)
@@ -520,7 +527,7 @@ class MultiONEnv(MiniGridEnv):
         }
 
     def _info(self, done: bool) -> dict[str, Any]:
-        info: dict[str, Any] = {"privileged": self._privileged()}
+        info: dict[str, Any] = {"privileged": self._privileged()} if self.privileged_info else {}
         if done:
             self._last_record = self.episode_record()
             info["episode_metrics"] = episode_metrics(self._last_record)

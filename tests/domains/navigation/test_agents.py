@@ -111,6 +111,27 @@ def test_unknown_agent_and_missing_key_raise() -> None:
         NavPolicy(sp, 4, "oraclemap", SMALL)
     with pytest.raises(ValueError, match="found_logit_bias"):
         PolicyConfig(found_logit_bias=float("nan"))
+    with pytest.raises(ValueError, match="visual_strides"):
+        PolicyConfig(visual_strides=())
+    with pytest.raises(ValueError, match="map_strides"):
+        PolicyConfig(map_strides=(2, 0))
+
+
+def test_encoder_strides_set_the_conv_stack() -> None:
+    # one 3x3 conv per stride; the first baselines' (2, 2, 1) / (1, 2, 2) have three convs
+    import dataclasses
+
+    sp = space()
+    fast = NavPolicy(sp, 4, "oracleegomap", SMALL)
+    old = NavPolicy(sp, 4, "oracleegomap", dataclasses.replace(
+        SMALL, visual_strides=(2, 2, 1), map_strides=[1, 2, 2]))
+    def convs(m: torch.nn.Module) -> list[tuple[int, ...]]:
+        return [c.stride for c in m.modules() if isinstance(c, torch.nn.Conv2d)]
+
+    assert convs(fast.visual) == [(2, 2), (2, 2)] and convs(fast.map) == [(2, 2), (2, 2)]
+    assert convs(old.visual) == [(2, 2), (2, 2), (1, 1)]
+    assert convs(old.map) == [(1, 1), (2, 2), (2, 2)]
+    assert old.cfg.map_strides == (1, 2, 2)  # a list is stored as a tuple
 
 
 def test_evaluation_runs_exact_quota_and_is_reproducible() -> None:

@@ -154,10 +154,15 @@ def test_run_config_reads_old_run_folders_as_rooms_layouts(tmp_path):
 
     saved = dataclasses.asdict(NavigationConfig())
     assert saved["layout_family"] == "house"
-    old = {k: v for k, v in saved.items() if k != "layout_family"}
+    old = {k: v for k, v in saved.items()
+           if k not in ("layout_family", "visual_strides", "map_strides", "threads")}
     (tmp_path / "config.json").write_text(json.dumps(old))
-    assert run_config(tmp_path).layout_family == "rooms"
+    cfg = run_config(tmp_path)
+    assert cfg.layout_family == "rooms"
+    # the encoders of those runs, so their policy.pt loads
+    assert cfg.policy().visual_strides == (2, 2, 1) and cfg.policy().map_strides == (1, 2, 2)
     (tmp_path / "config.json").write_text(json.dumps(saved))
     assert run_config(tmp_path).layout_family == "house"
+    assert run_config(tmp_path).policy().map_strides == (2, 2)
     with pytest.raises(FileNotFoundError, match="not a navigation run folder"):
         run_config(tmp_path / "missing")

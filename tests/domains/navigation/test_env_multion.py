@@ -356,3 +356,28 @@ def test_oracle_policy_succeeds_and_metrics_are_consistent(split, task):
         rec = env.episode_record()
         assert m["spl"] == pytest.approx(rec.geodesic_total / max(rec.geodesic_total, forwards))
         assert m["spl"] > 0.7
+
+
+def test_privileged_info_can_be_left_out_and_is_kept_for_aux_agents():
+    from tbro_domains.navigation.train import make_env_factory
+
+    env = corridor_env(privileged_info=False)
+    opts = {"goal_cells": [(6, 1)], "agent_pos": (1, 1), "agent_dir": EAST}
+    _, info = env.reset(seed=0, options=opts)
+    assert "privileged" not in info
+    steps = run(env, [FWD] * 4 + [FOUND])
+    assert "privileged" not in steps[-1][4] and steps[-1][4]["episode_metrics"]["success"] == 1.0
+    # the same episode with the labels: identical observations and rewards
+    ref = corridor_env()
+    ref.reset(seed=0, options=opts)
+    ref_steps = run(ref, [FWD] * 4 + [FOUND])
+    assert [s[1] for s in steps] == [s[1] for s in ref_steps]
+    with pytest.raises(ValueError, match="privileged_info"):
+        corridor_env(privileged_info=1)
+    kw = dict(m=1, k=2, split="train", max_steps=10, crop_size=5,
+              env_kwargs={"size": 9, "n_train_layouts": 1})
+    for agent, has in (("oracleegomap", False), ("oracleegomap_aux", True), ("nomap", False)):
+        _, info = make_env_factory(agent, "smon", **kw)().reset(seed=0)
+        assert ("privileged" in info) == has, agent
+    forced = dict(kw, env_kwargs={**kw["env_kwargs"], "privileged_info": True})
+    assert "privileged" in make_env_factory("nomap", "smon", **forced)().reset(seed=0)[1]

@@ -363,3 +363,45 @@ def test_bad_config_errors_name_the_key() -> None:
         PPOConfig(bogus=1)  # type: ignore[call-arg]
     with pytest.raises(ValueError, match="total_updates"):
         PPOTrainer(toy, make_policy(), PPOConfig(), seed=0, total_updates=0)
+
+
+def test_constant_lr_run_extended_from_its_checkpoint_equals_the_longer_run() -> None:
+    # benchmarks/nav_baselines.py raises the budget of a finished run by training on from its
+    # last checkpoint; with a constant lr that must be the run that had the larger budget.
+    cfg = PPOConfig(num_envs=4, rollout_len=8, num_minibatches=2, chunk_updates=2,
+                    linear_decay=False)
+    long = PPOTrainer(toy, make_policy("oracleegomap", seed=3), cfg, seed=4, total_updates=4)
+    long.train()
+    short = PPOTrainer(toy, make_policy("oracleegomap", seed=3), cfg, seed=4, total_updates=2)
+    short.train()
+    buf = io.BytesIO()
+    torch.save(short.state_dict(), buf)
+    more = PPOTrainer(toy, make_policy("oracleegomap", seed=3), cfg, seed=4, total_updates=4)
+    more.load_state_dict(torch.load(io.BytesIO(buf.getvalue()), weights_only=False))
+    more.train()
+    for (name, a), (_, b) in zip(
+        long.policy.state_dict().items(), more.policy.state_dict().items(), strict=True
+    ):
+        assert torch.equal(a, b), name
+    for tr in (long, short, more):
+        tr.close()
+
+
+def test_update_threads_apply_to_the_update_only() -> None:
+    cfg = PPOConfig(num_envs=2, rollout_len=4, num_minibatches=1, update_threads=2)
+    tr = PPOTrainer(toy, make_policy(), cfg, seed=0, total_updates=1)
+    seen: list[int] = []
+    inner = tr._epochs
+
+    def spy(*args: object) -> None:
+        seen.append(torch.get_num_threads())
+        inner(*args)  # type: ignore[arg-type]
+
+    tr._epochs = spy  # type: ignore[method-assign]
+    before = torch.get_num_threads()
+    tr.train()
+    tr.close()
+    assert seen == [2]
+    assert torch.get_num_threads() == before
+    with pytest.raises(ValueError, match="update_threads"):
+        PPOConfig(update_threads=0)
