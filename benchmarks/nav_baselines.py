@@ -9,14 +9,19 @@ milestone's checkpoint gives the same parameters as one uninterrupted run), and 
 raised later without retraining. The training-layout Success near each milestone (episodes of
 the last ``--plateau-window`` frames) shows whether the curve has flattened.
 
-Resumable at every level: ``<csv stem>_run/<agent>_<task>_seed<S>/`` holds the checkpoint
-(every chunk of 10 PPO updates), ``policy_<frames>.pt`` per milestone and the learning curve; a
-(cell, milestone) already in the CSV is skipped. Rows carry commit, code and config hash and
+Several workers may run the same command at once (one per core): a worker takes a cell under
+an advisory lock (``<cell>.lock``, released when the worker dies) and skips cells another
+worker holds; CSV writes are locked too. Resumable at every level:
+``<csv stem>_run/<agent>_<task>_seed<S>/`` holds the checkpoint (every chunk of 10 PPO
+updates), ``policy_<frames>.pt`` per milestone and the learning curve; a (cell, milestone)
+already in the CSV is skipped. Rows carry commit, code and config hash and
 versions; rows of other code are refused (use a new ``--out``). Same seed -> same numbers.
 
 Defaults: 17x17 houses (20 training layouts), m = 2 of k = 8 objects, 500-step limit, PPO
-defaults of ``PPOConfig`` (16 envs x 64 steps, 2 epochs x 4 minibatches), lr 2.5e-4 constant,
-milestones 0.25M / 0.5M / 1M / 2M frames, 500 evaluation episodes per split.
+defaults of ``PPOConfig`` (16 envs x 64 steps, 2 epochs x 4 minibatches), lr 5e-4 constant
+(not tuned: between MultiON's 2.5e-4 and the 1e-3 with which OracleEgoMap learns m = 1 on
+11x11 houses in ~100k frames in ``nav_ppo_learning.py``), milestones 0.5M / 1M / 2M frames, 500
+evaluation episodes per split.
 
     python benchmarks/nav_baselines.py                           # every cell, seed-major
     python benchmarks/nav_baselines.py --agents oracleegomap --tasks smon --seeds 0
@@ -26,8 +31,11 @@ milestones 0.25M / 0.5M / 1M / 2M frames, 500 evaluation episodes per split.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import csv
+import fcntl
 import time
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -61,6 +69,29 @@ def read_rows(path: Path) -> list[dict[str, str]]:
         return []
     with open(path, newline="", encoding="utf-8") as fh:
         return list(csv.DictReader(fh))
+
+
+@contextlib.contextmanager
+def locked(path: Path, block: bool = True) -> Iterator[bool]:
+    """An advisory lock on ``path`` (released when the process dies, so never stale); yields
+    False instead of waiting when ``block`` is False and another process holds it."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with open(path, "a") as fh:
+        try:
+            fcntl.flock(fh, fcntl.LOCK_EX | (0 if block else fcntl.LOCK_NB))
+        except BlockingIOError:
+            yield False
+            return
+        try:
+            yield True
+        finally:
+            fcntl.flock(fh, fcntl.LOCK_UN)
+
+
+def append_rows(path: Path, new: list[dict[str, Any]]) -> None:
+    """Append rows under the CSV's lock (several workers may share one ``--out``)."""
+    with locked(path.with_name(path.name + ".lock")):
+        atomic_write_csv(path, read_rows(path) + new)
 
 
 def setting(args: argparse.Namespace) -> dict[str, Any]:
@@ -136,20 +167,31 @@ def run_cell(
                    for st in ("mean", "std")},
                 **provenance(cfg),
             })
-        atomic_write_csv(args.out, read_rows(args.out) + new)
+        append_rows(args.out, new)
         curves_path = args.out.with_name(args.out.stem + "_curves.csv")
-        old = [r for r in read_rows(curves_path)
-               if (r["agent"], r["task"], int(r["seed"])) != (agent, task, seed)]
-        atomic_write_csv(curves_path, old + [
-            {"agent": agent, "task": task, "seed": seed,
-             **{k: r.get(k, "") for k in CURVE_KEYS}} for r in curve
-        ])
+        with locked(curves_path.with_name(curves_path.name + ".lock")):
+            old = [r for r in read_rows(curves_path)
+                   if (r["agent"], r["task"], int(r["seed"])) != (agent, task, seed)]
+            atomic_write_csv(curves_path, old + [
+                {"agent": agent, "task": task, "seed": seed,
+                 **{k: r.get(k, "") for k in CURVE_KEYS}} for r in curve
+            ])
         t = summary["test"]
         print(f"{agent:17s} {task} seed {seed} @ {trained:,} frames: test success "
               f"{t['success_mean']:.3f} spl {t['spl_mean']:.3f} | train success (window) "
               f"{base['train_success_window']:.3f} | {train_s:.0f} s train, {eval_s:.0f} s eval",
               flush=True)
-        write_report(args)
+        with locked(args.out.with_name(args.out.name + ".lock")):
+            write_report(args)
+
+
+def milestones_done(rows: list[dict[str, str]], agent: str, task: str, seed: int) -> set[int]:
+    """Milestones of a cell with a row for every split."""
+    splits: dict[int, set[str]] = {}
+    for r in rows:
+        if (r["agent"], r["task"], int(r["seed"])) == (agent, task, seed):
+            splits.setdefault(int(r["milestone"]), set()).add(r["split"])
+    return {m for m, s in splits.items() if s >= set(SPLITS)}
 
 
 def table(rows: list[dict[str, str]]) -> str:
@@ -250,14 +292,14 @@ def main() -> None:
     p.add_argument("--agents", default="oracleegomap,oracleegomap_aux,oraclemap,nomap")
     p.add_argument("--tasks", default="smon,umon")
     p.add_argument("--seeds", default="0,1,2")
-    p.add_argument("--milestones", default="250000,500000,1000000,2000000")
+    p.add_argument("--milestones", default="500000,1000000,2000000")
     p.add_argument("--m", type=int, default=2)
     p.add_argument("--k", type=int, default=8)
     p.add_argument("--max-steps", type=int, default=500)
     p.add_argument("--size", type=int, default=17)
     p.add_argument("--n-train-layouts", type=int, default=20)
     p.add_argument("--layout-family", default="house", choices=("house", "rooms"))
-    p.add_argument("--lr", type=float, default=2.5e-4)
+    p.add_argument("--lr", type=float, default=5e-4)
     p.add_argument("--crop-size", type=int, default=15)
     p.add_argument("--hidden", type=int, default=128)
     p.add_argument("--num-envs", type=int, default=PPOConfig.num_envs)
@@ -281,16 +323,19 @@ def main() -> None:
     for seed in [int(s) for s in args.seeds.split(",")]:
         for task in args.tasks.split(","):
             for agent in args.agents.split(","):
-                done = {int(r["milestone"]) for r in read_rows(args.out)
-                        if (r["agent"], r["task"], int(r["seed"])) == (agent, task, seed)
-                        and {x["split"] for x in read_rows(args.out)
-                             if (x["agent"], x["task"], x["seed"], x["milestone"])
-                             == (r["agent"], r["task"], r["seed"], r["milestone"])}
-                        >= set(SPLITS)}
-                if set(milestones) <= done:
-                    print(f"skip {agent} {task} seed {seed} (every milestone done)", flush=True)
-                    continue
-                run_cell(agent, task, seed, milestones, done, args)
+                run_root = args.out.with_name(args.out.stem + "_run")
+                claim = run_root / f"{agent}_{task}_seed{seed}.lock"
+                with locked(claim, block=False) as mine:
+                    if not mine:
+                        print(f"skip {agent} {task} seed {seed} (another worker has it)",
+                              flush=True)
+                        continue
+                    done = milestones_done(read_rows(args.out), agent, task, seed)
+                    if set(milestones) <= done:
+                        print(f"skip {agent} {task} seed {seed} (every milestone done)",
+                              flush=True)
+                        continue
+                    run_cell(agent, task, seed, milestones, done, args)
     write_report(args)
     print(args.out.with_suffix(".md").read_text())
 
