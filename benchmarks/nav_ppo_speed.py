@@ -6,8 +6,11 @@ epochs) are *interleaved* round-robin across the setups, so a load change on the
 hits all of them alike, and each setup's ratio to ``before`` is measured in the same run.
 
 - ``before``: the first baselines' setup: 8 envs x 128 steps, 4 epochs x 2 minibatches,
-  encoders with strides (2, 2, 1) / (1, 2, 2), 1 thread;
-- ``+encoders``: strides (2, 2) for both encoders (about half the conv FLOPs per frame);
+  encoders with strides (2, 2, 1) / (1, 2, 2) in NCHW, envs with ``privileged`` infos, 1 thread;
+- ``+env``: envs without ``privileged`` infos for the agents that never read them (all but
+  +aux; the vector env no longer copies observations in every setup);
+- ``+encoders``: strides (2, 2) for both encoders (about half the conv FLOPs per frame) and
+  channels-last conv weights;
 - ``+epochs``: and MultiON's 2 epochs x 4 minibatches (same 8 gradient steps, half the passes);
 - ``after``: and 16 envs x 64 steps (twice the batch per policy step while collecting) = the
   defaults of ``PPOConfig`` / ``PolicyConfig``, 1 thread;
@@ -37,14 +40,15 @@ from tbro_domains.navigation.train import build_policy, make_env_factory
 RESULTS = Path(__file__).resolve().parent / "results"
 
 OLD_PPO = {"num_envs": 8, "rollout_len": 128, "epochs": 4, "num_minibatches": 2}
-OLD_ENC = {"visual_strides": (2, 2, 1), "map_strides": (1, 2, 2)}
-#: setup -> (PPOConfig overrides, PolicyConfig overrides)
-SETUPS: dict[str, tuple[dict[str, Any], dict[str, Any]]] = {
-    "before": (OLD_PPO, OLD_ENC),
-    "+encoders": (OLD_PPO, {}),
-    "+epochs": ({"num_envs": 8, "rollout_len": 128}, {}),
-    "after": ({}, {}),
-    "after+2threads": ({"update_threads": 2}, {}),
+OLD_ENC = {"visual_strides": (2, 2, 1), "map_strides": (1, 2, 2), "channels_last": False}
+#: setup -> (PPOConfig overrides, PolicyConfig overrides, env overrides)
+SETUPS: dict[str, tuple[dict[str, Any], dict[str, Any], dict[str, Any]]] = {
+    "before": (OLD_PPO, OLD_ENC, {"privileged_info": True}),
+    "+env": (OLD_PPO, OLD_ENC, {}),
+    "+encoders": (OLD_PPO, {}, {}),
+    "+epochs": ({"num_envs": 8, "rollout_len": 128}, {}, {}),
+    "after": ({}, {}, {}),
+    "after+2threads": ({"update_threads": 2}, {}, {}),
 }
 
 
@@ -52,9 +56,9 @@ class Timed:
     """One setup's trainer and its accumulated timings."""
 
     def __init__(self, agent: str, setup: str, args: argparse.Namespace) -> None:
-        ppo_kw, pol_kw = SETUPS[setup]
+        ppo_kw, pol_kw, env_kw = SETUPS[setup]
         make = make_env_factory(agent, args.task, m=2, k=8, split="train", max_steps=250,
-                                crop_size=15)
+                                crop_size=15, env_kwargs=env_kw)
         self.policy = build_policy(agent, make, PolicyConfig(hidden=args.hidden, **pol_kw), 0)
         self.ppo = PPOConfig(**ppo_kw)
         self.tr = PPOTrainer(make, self.policy, self.ppo, seed=0,

@@ -44,7 +44,8 @@ class PolicyConfig:
     view and the map crop (one conv per entry: 16 then 32 channels). The default (2, 2) for
     both is the cheap encoder of ``benchmarks/nav_ppo_speed.py``; the first navigation
     baselines used (2, 2, 1) and (1, 2, 2), about twice the encoder time per frame (those
-    runs' folders are evaluated with them, see ``evaluate.run_config``).
+    runs' folders are evaluated with them, see ``evaluate.run_config``). ``channels_last``
+    stores the conv weights channels-last (same function, faster oneDNN kernels on CPU).
     """
 
     hidden: int = 128
@@ -56,6 +57,7 @@ class PolicyConfig:
     found_logit_bias: float = -3.0
     visual_strides: tuple[int, ...] = (2, 2)
     map_strides: tuple[int, ...] = (2, 2)
+    channels_last: bool = True
 
     def __post_init__(self) -> None:
         for key in ("hidden", "visual_dim", "map_dim", "goal_dim", "action_dim", "distance_bins"):
@@ -84,7 +86,8 @@ def agent_spec(agent: str) -> tuple[str, bool, bool]:
 
 
 def _conv_encoder(
-    in_ch: int, hw: tuple[int, int], out_dim: int, strides: tuple[int, ...]
+    in_ch: int, hw: tuple[int, int], out_dim: int, strides: tuple[int, ...],
+    channels_last: bool = True,
 ) -> nn.Module:
     """3x3 conv stack (padding 1, so tiny inputs still work) + flatten + linear + ReLU."""
     layers: list[nn.Module] = []
@@ -96,6 +99,10 @@ def _conv_encoder(
     conv = nn.Sequential(*layers, nn.Flatten())
     with torch.no_grad():
         n_flat = conv(torch.zeros(1, in_ch, *hw)).shape[1]
+    # channels-last conv weights: oneDNN's faster kernels for these small convs (about a
+    # quarter less time forward + backward at the PPO minibatch size, nav_ppo_speed.py)
+    if channels_last:
+        conv.to(memory_format=torch.channels_last)
     return nn.Sequential(conv, nn.Linear(n_flat, out_dim), nn.ReLU())
 
 
@@ -127,7 +134,8 @@ class NavPolicy(nn.Module):
             if key not in observation_space.spaces:
                 raise ValueError(f"observation_space lacks key {key!r} needed by agent {agent!r}")
         rgbd = observation_space["rgbd"].shape
-        self.visual = _conv_encoder(rgbd[0], rgbd[1:], cfg.visual_dim, cfg.visual_strides)
+        self.visual = _conv_encoder(rgbd[0], rgbd[1:], cfg.visual_dim, cfg.visual_strides,
+                                    cfg.channels_last)
         self.goal = nn.Sequential(
             nn.Linear(observation_space["goal"].shape[0], cfg.goal_dim), nn.ReLU()
         )
@@ -137,7 +145,8 @@ class NavPolicy(nn.Module):
         self.map: nn.Module | None = None
         if uses_map:
             mshape = observation_space["map"].shape
-            self.map = _conv_encoder(mshape[0], mshape[1:], cfg.map_dim, cfg.map_strides)
+            self.map = _conv_encoder(mshape[0], mshape[1:], cfg.map_dim, cfg.map_strides,
+                                     cfg.channels_last)
             in_dim += cfg.map_dim
         self.gru = nn.GRU(in_dim, cfg.hidden)
         self.actor = nn.Linear(cfg.hidden, n_actions)
