@@ -258,6 +258,7 @@ class PPOTrainer:
         self.generator.manual_seed(s)
         N = self.cfg.num_envs
         obs, infos = self.envs.reset(seed=[s + i for i in range(N)])
+        self._reset_infos = infos  # for subclasses that read more labels (NeuroTrainer)
         self._obs = obs_to_tensors(obs)
         self._labels = privileged_labels(infos, N)
         self._h = self.policy.initial_state(N)

@@ -1,0 +1,274 @@
+"""The NeuRO agent (DESIGN 4.1): the OracleEgoMap network, a PICNN target set per remaining
+target, the robust search planner inside the policy.
+
+Per remaining target ``i`` the features are ``x_i = (one-hot of its category, GRU state h_t)``
+(the target slots are the categories set in the ``goal`` observation: one for S-MON, the
+remaining ones for U-MON). A :class:`tbro.PICNN` ``g(x_i, m)`` scores location distributions
+``m`` on the planner's ``V = E² + 1`` cells; it is trained by the cross-entropy of the logits
+``−g(x_i, e_v)`` against the true cell, and its sublevel set ``{m ∈ Δ^V : g(x_i, m) ≤ q}`` with
+the conformal ``q`` of :mod:`~tbro_domains.navigation.agents.rollout_calibration` is the target's
+uncertainty set. The :class:`~tbro_domains.navigation.planner.SearchPlanner` plays the search game
+over these sets and gives ``π_task``; the policy is the mixture of distributions
+``π = (1 − λ_b) π_net + λ_b π_task`` (:func:`mixture`), so the log-probability of an action, and
+PPO's surrogate, reach the PICNN (and the GRU) through the planner.
+
+Each target's threshold is clamped to ``[min_v g(x_i, e_v) + δ, max_v g(x_i, e_v)]``: above the
+upper end the set is the whole simplex already (a convex g is at most its largest vertex value on
+Δ), and the lower end keeps the most likely cell in the set, so the game is always feasible
+(this only enlarges a set, never uncovers a target). A ``q = +inf`` (no calibration data yet) is
+then the whole simplex.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from gymnasium import spaces
+from torch import Tensor, nn
+
+import tbro
+from tbro.aggregators import AGGREGATORS
+from tbro_domains.navigation.agents.policy import NavPolicy, PolicyConfig
+from tbro_domains.navigation.path_library import PathLibrary
+from tbro_domains.navigation.planner import VARIANTS, Plan, SearchPlanner
+from tbro_domains.navigation.planning_grid import check_grid
+
+#: the env-side agent NeuRO builds on
+NEURO_ENV_AGENT = "oracleegomap"
+
+
+@dataclass(frozen=True)
+class NeuroConfig:
+    """NeuRO's settings (paper defaults where it has them: λ_b = 0.2, α = 0.1, (E, τ) = (3, 4)).
+
+    ``task_weight`` λ_b ∈ [0, 1) (0: the planner is off, the baseline's policy); ``alpha`` the
+    miscoverage of the target sets; ``E``, ``tau``, ``cell``, ``plan_gamma`` the planning grid,
+    horizon, env cells per planning cell and the library's discount; ``plan_every`` k: the
+    planner runs on the steps ``t`` of an episode with ``t % k == 0`` and the policy is
+    ``π_net`` on the others; ``variant`` the planner (None: S-MON* for S-MON, U-MON* for U-MON),
+    ``kappa``, ``block_penalty``, ``found_threshold``, ``success_radius`` (planning cells) its
+    parameters (``found_threshold`` 0.8: an untrained PICNN's near-uniform belief puts half its
+    mass within one cell of the agent on the 3 × 3 grid, which must not press FOUND);
+    ``temperature`` ρ > 0 the smoothing of the differentiable planner of the PPO
+    update (action selection uses the exact LP, backend ``"game"``); ``picnn_hidden`` /
+    ``picnn_layers`` the PICNN; ``pred_coef`` and ``task_value_coef`` the weights of the
+    prediction loss and of the task value head's loss; ``aggregator`` (``"gvm"`` or
+    ``"weighted"``) and ``weights`` combine the environment and task PPO surrogates;
+    ``calib_capacity`` the calibration buffer's size; ``detach_features`` stops the PICNN's
+    gradients at the GRU state; ``act_smoothed`` acts with the smoothed planner too (then the
+    behaviour policy is the one PPO differentiates, ratio 1 at the update's start; the default
+    acts with the exact LP, faster, and PPO's ratio carries the difference: where the LP has
+    tied optimal plans, e.g. before calibration, the two differ most).
+    """
+
+    task_weight: float = 0.2
+    alpha: float = 0.1
+    E: int = 3
+    tau: int = 4
+    cell: int = 1
+    plan_gamma: float = 0.99
+    plan_every: int = 1
+    variant: str | None = None
+    kappa: float | None = None
+    block_penalty: float = 1.0
+    found_threshold: float = 0.8
+    success_radius: int = 1
+    temperature: float = 0.1
+    picnn_hidden: int = 16
+    picnn_layers: int = 2
+    pred_coef: float = 0.5
+    task_value_coef: float = 0.5
+    aggregator: str = "gvm"
+    weights: tuple[float, float] = (0.8, 0.2)
+    calib_capacity: int = 4096
+    detach_features: bool = False
+    act_smoothed: bool = False
+
+    def __post_init__(self) -> None:
+        tw = self.task_weight
+        if isinstance(tw, bool) or not (isinstance(tw, int | float) and 0.0 <= tw < 1.0):
+            raise ValueError(f"NeuroConfig.task_weight must be in [0, 1), got {tw!r}")
+        if not (isinstance(self.alpha, int | float) and 0.0 < self.alpha < 1.0):
+            raise ValueError(f"NeuroConfig.alpha must be in (0, 1), got {self.alpha!r}")
+        check_grid(self.E, self.cell)
+        for key in ("tau", "plan_every", "picnn_hidden", "picnn_layers", "calib_capacity"):
+            v = getattr(self, key)
+            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+                raise ValueError(f"NeuroConfig.{key} must be a positive int, got {v!r}")
+        if self.variant is not None and self.variant not in VARIANTS:
+            raise ValueError(f"NeuroConfig.variant must be None or one of {sorted(VARIANTS)}, "
+                             f"got {self.variant!r}")
+        if not (np.isfinite(self.temperature) and self.temperature > 0):
+            raise ValueError(f"NeuroConfig.temperature must be finite and > 0 (the gradient "
+                             f"path smooths the LP), got {self.temperature!r}")
+        for key in ("pred_coef", "task_value_coef"):
+            v = getattr(self, key)
+            if not (np.isfinite(v) and v >= 0):
+                raise ValueError(f"NeuroConfig.{key} must be finite and >= 0, got {v!r}")
+        if self.aggregator not in AGGREGATORS:
+            raise ValueError(f"NeuroConfig.aggregator must be one of {sorted(AGGREGATORS)}, "
+                             f"got {self.aggregator!r}")
+        w = tuple(self.weights)
+        if len(w) != 2 or not all(np.isfinite(x) and x > 0 for x in w):
+            raise ValueError(f"NeuroConfig.weights must be two positive numbers (environment, "
+                             f"task), got {self.weights!r}")
+        object.__setattr__(self, "weights", tuple(float(x) for x in w))
+
+    def library(self) -> PathLibrary:
+        """The planner's path library."""
+        return PathLibrary(self.E, self.tau, gamma=self.plan_gamma)
+
+    def resolved_variant(self, task: str) -> str:
+        """The planner variant for ``task`` ("smon" / "umon") when ``variant`` is None."""
+        if self.variant is not None:
+            return self.variant
+        return "s_mon_star" if task == "smon" else "u_mon"
+
+
+class NeuroPolicy(NavPolicy):
+    """The OracleEgoMap network plus NeuRO's PICNN and task value head.
+
+    The base network is built first, so under the same torch seed its parameters equal the
+    baseline OracleEgoMap agent's (the PICNN and the task head draw their init afterwards).
+    """
+
+    def __init__(self, observation_space: spaces.Dict, n_actions: int,
+                 config: PolicyConfig | None = None, neuro: NeuroConfig | None = None) -> None:
+        super().__init__(observation_space, n_actions, NEURO_ENV_AGENT, config)
+        self.neuro = neuro or NeuroConfig()
+        self.n_categories = int(observation_space["goal"].shape[0])
+        self.n_cells = self.neuro.E ** 2 + 1
+        self.x_dim = self.n_categories + self.cfg.hidden
+        self.picnn = tbro.PICNN(self.x_dim, self.n_cells, hidden=self.neuro.picnn_hidden,
+                                n_layers=self.neuro.picnn_layers)
+        self.task_critic = nn.Linear(self.cfg.hidden, 1)
+        nn.init.orthogonal_(self.task_critic.weight)
+        nn.init.zeros_(self.task_critic.bias)
+        #: the calibrated threshold the agent acts with (+inf: no calibration data yet)
+        self.register_buffer("q", torch.tensor(float("inf")))
+
+    def target_features(self, feats: Tensor, cats: Tensor) -> Tensor:
+        """``x_i = (one-hot(cats_i), h)``: feats (M, H), cats (M, n) -> (M·n, x_dim)."""
+        M, n = cats.shape
+        h = feats.detach() if self.neuro.detach_features else feats
+        onehot = F.one_hot(cats.clamp_min(0), self.n_categories).to(feats.dtype)
+        return torch.cat([onehot, h.unsqueeze(1).expand(M, n, -1)], -1).reshape(M * n, -1)
+
+    def cell_scores(self, x: Tensor) -> Tensor:
+        """``g(x, e_v)`` for every cell v: (n, x_dim) -> (n, V); ``−`` these are the logits."""
+        n, V = x.shape[0], self.n_cells
+        eye = torch.eye(V, dtype=x.dtype)
+        return self.picnn(x.repeat_interleave(V, 0), eye.repeat(n, 1)).view(n, V)
+
+    def score(self, x: Tensor, cells: Tensor) -> Tensor:
+        """``g(x, e_cell)`` (n,): the nonconformity score of the true cells."""
+        return self.picnn(x, F.one_hot(cells, self.n_cells).to(x.dtype))
+
+    def prediction_loss(self, x: Tensor, cells: Tensor) -> Tensor:
+        """Cross-entropy of the logits ``−g(x, e_v)`` against the true cells (0 for none)."""
+        if x.shape[0] == 0:
+            return self.picnn.b_lin[0].bias.sum() * 0.0
+        return F.cross_entropy(-self.cell_scores(x), cells)
+
+
+def target_slots(goal: Tensor, n_slots: int) -> Tensor:
+    """(N, n_slots) categories set in the ``goal`` observations (N, k), ascending, −1 padded."""
+    N, k = goal.shape
+    on = goal > 0.5
+    if N and int(on.sum(1).max()) > n_slots:
+        raise ValueError(f"a goal observation has more than n_slots = {n_slots} categories set")
+    key = torch.where(on, torch.arange(k).expand(N, k), torch.full((N, k), k)).sort(1).values
+    if k < n_slots:
+        key = torch.cat([key, torch.full((N, n_slots - k), k)], 1)
+    cats = key[:, :n_slots]
+    return torch.where(cats < k, cats, torch.full_like(cats, -1))
+
+
+def clamp_threshold(q: float, scores: Tensor, margin: float = 1e-4) -> Tensor:
+    """Per target ``clamp(q, min_v g + δ, max_v g)`` over its cell scores (n, V) (see the
+    module docstring); differentiable in the scores."""
+    lo = scores.min(1).values
+    hi = scores.max(1).values
+    qt = torch.full_like(lo, q)
+    return torch.maximum(torch.minimum(qt, hi), lo + margin * (1 + lo.abs()))
+
+
+def make_planner(neuro: NeuroConfig, picnn: tbro.PICNN, task: str,
+                 smooth: bool) -> SearchPlanner:
+    """The acting planner (exact LP, fast ``"game"`` backend) or, with ``smooth``, the
+    differentiable one of the update (``"qp"``, temperature ρ)."""
+    kw = dict(variant=neuro.resolved_variant(task), kappa=neuro.kappa,
+              block_penalty=neuro.block_penalty, success_radius=neuro.success_radius,
+              found_threshold=neuro.found_threshold)
+    if smooth:
+        kw.update(backend="qp", temperature=neuro.temperature)
+    return SearchPlanner.from_picnn(neuro.library(), picnn, **kw)
+
+
+@dataclass
+class TaskPlan:
+    """The planner's output for M steps: ``pi_task`` (M, 4) (``π_net`` where nothing was
+    planned or the LP failed), the robust ``value`` (M,) (0 there), ``ok`` (M,) whether a plan
+    was made, ``beliefs`` (M, n_slots, V) nature's worst case (NaN where none)."""
+
+    pi_task: Tensor
+    value: Tensor
+    ok: Tensor
+    beliefs: Tensor
+
+
+def plan_steps(policy: NeuroPolicy, planner: SearchPlanner, feats: Tensor, cats: Tensor,
+               blocked: Tensor, pi_net: Tensor, q: float) -> TaskPlan:
+    """Plan for M steps: GRU features (M, H), target slots (M, n_slots) (−1 padded), blocked
+    cells (M, V), the network's policy (M, 4), the conformal ``q``. Steps are grouped by their
+    number of remaining targets (one LP shape per group); steps with none get ``π_net``."""
+    M, S = cats.shape
+    V = policy.n_cells
+    n = (cats >= 0).sum(1)
+    pi_task = pi_net.clone()
+    value = pi_net.new_zeros(M)
+    ok = torch.zeros(M, dtype=torch.bool)
+    beliefs = torch.full((M, S, V), float("nan"), dtype=pi_net.dtype)
+    if planner.single_target and bool((n > 1).any()):
+        raise ValueError(f"planner variant {planner.variant!r} plans for one target, but a step "
+                         f"has {int(n.max())} remaining")
+    for nv in sorted(set(n.tolist()) - {0}):
+        idx = torch.nonzero(n == nv).squeeze(1)
+        x = policy.target_features(feats[idx], cats[idx, :nv])
+        G = policy.cell_scores(x)
+        nominal = torch.softmax(-G, 1).view(len(idx), nv, V)
+        lift = policy.picnn.lift(x, clamp_threshold(q, G))
+        A = lift.A.view(len(idx), nv, *lift.A.shape[1:]).double()
+        b = lift.b.view(len(idx), nv, -1).double()
+        plan: Plan = planner(A, b, blocked[idx].double(), nominal.detach().double())
+        probs = torch.nan_to_num(plan.action_probs(pi_net[idx].double())).to(pi_net.dtype)
+        good = plan.ok
+        pi_task[idx] = torch.where(good[:, None], probs, pi_net[idx])
+        value[idx] = torch.where(good, torch.nan_to_num(plan.value).to(value.dtype),
+                                 torch.zeros_like(value[idx]))
+        ok[idx] = good
+        if plan.beliefs is not None:
+            beliefs[idx, :nv] = plan.beliefs.detach().to(beliefs.dtype)
+    return TaskPlan(pi_task, value, ok, beliefs)
+
+
+def mixture(pi_net: Tensor, pi_task: Tensor, task_weight: float, planned: Tensor) -> Tensor:
+    """``π = (1 − λ_b) π_net + λ_b π_task`` on the planned rows, ``π_net`` (bit for bit) on the
+    others; rows (…, A) of distributions in, distributions out."""
+    mix = (1.0 - task_weight) * pi_net + task_weight * pi_task
+    return torch.where(planned.unsqueeze(-1), mix, pi_net)
+
+
+def mixture_log_prob(logits: Tensor, pi_task: Tensor, task_weight: float, planned: Tensor,
+                     actions: Tensor) -> Tensor:
+    """``log π(a)`` of the mixture: ``log_softmax`` (the baseline's own number) where not
+    planned, ``log`` of the mixture's probability where planned."""
+    logp_net = torch.log_softmax(logits, -1).gather(-1, actions[..., None])[..., 0]
+    if task_weight == 0.0:
+        return logp_net
+    mix = mixture(torch.softmax(logits, -1), pi_task, task_weight, planned)
+    logp_mix = mix.gather(-1, actions[..., None])[..., 0].clamp_min(1e-30).log()
+    return torch.where(planned, logp_mix, logp_net)

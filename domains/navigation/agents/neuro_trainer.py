@@ -1,0 +1,501 @@
+"""Recurrent PPO for the NeuRO agent: the mixture policy, two reward streams, GVM, calibration.
+
+:class:`NeuroTrainer` is a :class:`~tbro_domains.navigation.agents.ppo.PPOTrainer` (same chunks,
+same exact resume, same log rows) whose collection acts with the mixture
+``π = (1 − λ_b) π_net + λ_b π_task`` (:mod:`~tbro_domains.navigation.agents.neuro`; the planner's
+exact LP, backend ``"game"``), and whose update
+
+* recomputes ``log π(a)`` of the mixture through the *smoothed* planner (backend ``"qp"``,
+  temperature ρ > 0), so the gradient reaches the PICNN (and the GRU) through the LP; the stored
+  log-probabilities are the behaviour policy's (the exact LP), so PPO's ratio is the importance
+  weight of the smoothed policy against it (``logp_gap`` logs its size at the update's start);
+* has two PPO surrogates with the same ratio: the environment's advantage (critic ``V``) and the
+  task advantage (its own head ``V_task``) of ``r_task = γ Φ(s') − Φ(s)``, ``Φ = −robust value``
+  (potential-based, so it cannot change the optimal policy; Φ of a terminal state is 0, Φ is held
+  between planning steps and after a failed plan, a step-limit truncation bootstraps with
+  ``V_task``); the two surrogate gradients are combined by :class:`tbro.GVM` (or
+  :class:`tbro.WeightedSum`, ``NeuroConfig.aggregator``), the value losses, the entropy of
+  ``π_net`` and the PICNN's prediction loss are added to that direction;
+* then recalibrates ``q`` from the buffer of past rollouts' (x_i, true cell) pairs; the next
+  rollout acts with it and logs its empirical coverage on its own (held-out) pairs.
+
+The planner runs on the steps ``t`` of an episode with ``t % plan_every == 0`` (every step by
+default) and never when ``λ_b = 0``: then the trainer collects exactly the baseline's actions.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import torch
+from torch import Tensor
+
+from tbro.aggregators import make_aggregator
+from tbro_domains.navigation.agents.neuro import (
+    NeuroConfig,
+    NeuroPolicy,
+    TaskPlan,
+    make_planner,
+    mixture,
+    mixture_log_prob,
+    plan_steps,
+    target_slots,
+)
+from tbro_domains.navigation.agents.policy import obs_to_tensors
+from tbro_domains.navigation.agents.ppo import (
+    EnvFactory,
+    PPOConfig,
+    PPOTrainer,
+    finished_episode_metrics,
+    make_vector_env,
+    privileged_labels,
+)
+from tbro_domains.navigation.agents.rollout_calibration import RolloutCalibrator
+from tbro_domains.navigation.agents.storage import RolloutStorage, compute_gae
+from tbro_domains.navigation.planner import SearchPlanner
+from tbro_domains.navigation.planning_grid import blocked_cells, goal_cells
+
+
+class NeuroStorage(RolloutStorage):
+    """:class:`RolloutStorage` plus the planning steps, target slots and their true cells, the
+    blocked cells, and the task stream (rewards, values, GAE)."""
+
+    def __init__(self, T: int, N: int, observation_space: Any, obs_keys: tuple[str, ...],
+                 hidden: int, n_slots: int, n_cells: int) -> None:
+        super().__init__(T, N, observation_space, obs_keys, hidden)
+        self.planned = torch.zeros(T, N, dtype=torch.bool)
+        self.cats = torch.full((T, N, n_slots), -1, dtype=torch.long)
+        self.cells = torch.full((T, N, n_slots), -1, dtype=torch.long)
+        self.blocked = torch.zeros(T, N, n_cells)
+        self.task_rewards = torch.zeros(T, N)
+        self.task_values = torch.zeros(T, N)
+        self.task_last_value = torch.zeros(N)
+        self.task_advantages = torch.zeros(T, N)
+        self.task_returns = torch.zeros(T, N)
+
+    def compute_returns(self, gamma: float, lam: float) -> None:
+        """GAE(γ, λ) of both streams."""
+        super().compute_returns(gamma, lam)
+        self.task_advantages, self.task_returns = compute_gae(
+            self.task_rewards, self.task_values, self.dones, self.task_last_value, gamma, lam)
+
+    def minibatches(self, num_minibatches: int, generator: torch.Generator | None = None
+                    ) -> Any:
+        """The base minibatches (same shuffling) with the NeuRO fields of the same envs."""
+        for mb in super().minibatches(num_minibatches, generator):
+            idx = mb["env_idx"]
+            for key in ("planned", "cats", "cells", "blocked", "task_values",
+                        "task_advantages", "task_returns"):
+                mb[key] = getattr(self, key)[:, idx]
+            yield mb
+
+
+def true_cells(infos: dict[str, Any], cats: Tensor, E: int, cell: int) -> Tensor:
+    """(N, n_slots) true planning cell of each slot's goal (−1 for an empty slot) from
+    ``infos["privileged"]``: the unfound goal of the slot's category, relative to the pose."""
+    priv = infos.get("privileged")
+    if not isinstance(priv, dict) or "goal_positions" not in priv:
+        raise ValueError("NeuRO needs the env's privileged info (privileged_info=True) for the "
+                         "true target cells")
+    gp = np.asarray(priv["goal_positions"])            # (N, m, 2)
+    gc = np.asarray(priv["goal_categories"])           # (N, m)
+    found = np.asarray(priv["found"], dtype=bool)      # (N, m)
+    ap = np.asarray(priv["agent_pos"])                 # (N, 2)
+    ad = np.asarray(priv["agent_dir"])                 # (N,)
+    all_cells = goal_cells(gp, ap[:, None, :], ad[:, None], E, cell)  # (N, m)
+    c = cats.numpy()
+    match = (gc[:, None, :] == c[:, :, None]) & ~found[:, None, :] & (c[:, :, None] >= 0)
+    j = match.argmax(-1)
+    out = np.take_along_axis(all_cells, j, 1)
+    return torch.as_tensor(np.where(match.any(-1), out, -1))
+
+
+class NeuroActing:
+    """One acting step of the NeuRO agent for N envs (shared by training and evaluation)."""
+
+    def __init__(self, policy: NeuroPolicy, planner: SearchPlanner, n_slots: int) -> None:
+        self.policy, self.planner, self.n_slots = policy, planner, int(n_slots)
+        self.nc = policy.neuro
+
+    @torch.no_grad()
+    def step(self, obs: dict[str, Tensor], h: Tensor, masks: Tensor, ep_steps: np.ndarray,
+             q: float) -> dict[str, Tensor]:
+        """Network step, target slots, planning where due; the mixture's probabilities."""
+        pol, nc = self.policy, self.nc
+        logits, values, h_new = pol.step({k: obs[k] for k in pol.obs_keys}, h, masks)
+        pi_net = torch.softmax(logits, -1)
+        cats = target_slots(obs["goal"], self.n_slots)
+        N = len(h)
+        planned = torch.as_tensor(ep_steps % nc.plan_every == 0) & (cats >= 0).any(1)
+        if nc.task_weight == 0.0:
+            planned = torch.zeros(N, dtype=torch.bool)
+        blocked = torch.as_tensor(blocked_cells(obs["map"].numpy(), nc.E, nc.cell),
+                                  dtype=torch.float32)
+        pi_task = pi_net.clone()
+        value = torch.zeros(N)
+        ok = torch.zeros(N, dtype=torch.bool)
+        if bool(planned.any()):
+            idx = torch.nonzero(planned).squeeze(1)
+            tp: TaskPlan = plan_steps(pol, self.planner, h_new[idx], cats[idx], blocked[idx],
+                                      pi_net[idx], q)
+            pi_task[idx], value[idx], ok[idx] = tp.pi_task, tp.value, tp.ok
+        probs = mixture(pi_net, pi_task, nc.task_weight, planned)
+        return {"logits": logits, "values": values, "h": h_new, "pi_task": pi_task,
+                "probs": probs, "planned": planned, "value": value, "ok": ok, "cats": cats,
+                "blocked": blocked, "task_values": pol.task_critic(h_new).squeeze(-1)}
+
+
+def _sample(probs: Tensor, generator: torch.Generator, deterministic: bool) -> Tensor:
+    if deterministic:
+        return probs.argmax(-1)
+    return torch.multinomial(probs, 1, generator=generator).squeeze(-1)
+
+
+class NeuroTrainer(PPOTrainer):
+    """Collects with the NeuRO mixture and applies PPO with GVM over the two surrogates."""
+
+    def __init__(self, make_env: EnvFactory, policy: NeuroPolicy, config: PPOConfig, seed: int,
+                 total_updates: int) -> None:
+        if not isinstance(policy, NeuroPolicy):
+            raise TypeError(f"policy must be a NeuroPolicy, got {type(policy).__name__}")
+        super().__init__(make_env, policy, config, seed, total_updates)
+        env = self.envs.envs[0].unwrapped
+        if not getattr(env, "privileged_info", False):
+            raise ValueError("make_env must build envs with privileged_info=True (NeuRO's "
+                             "prediction loss and calibration need the true target cells)")
+        self.task = str(env.task)
+        self.n_slots = int(env.num_goals) if self.task == "umon" else 1
+        self.nc: NeuroConfig = policy.neuro
+        self.storage = NeuroStorage(config.rollout_len, config.num_envs,
+                                    self.envs.single_observation_space, policy.obs_keys,
+                                    policy.hidden_size, self.n_slots, policy.n_cells)
+        act_planner = make_planner(self.nc, policy.picnn, self.task, self.nc.act_smoothed)
+        self.acting = NeuroActing(policy, act_planner, self.n_slots)
+        self.grad_planner = make_planner(self.nc, policy.picnn, self.task, True)
+        self.calibrator = RolloutCalibrator(self.nc.alpha, policy.x_dim, self.nc.calib_capacity)
+        self.aggregator = make_aggregator(self.nc.aggregator, self.nc.weights)
+        self._rollout_q = self.calibrator.q
+        self._collect_stats: dict[str, float] = {}
+
+    # ----------------------------------------------------------------- state
+    def state_dict(self) -> dict[str, Any]:
+        """The base state plus the calibration buffer and NeuRO's config."""
+        out = super().state_dict()
+        out["calibrator"] = self.calibrator.state_dict()
+        out["neuro_config"] = asdict(self.nc)
+        return out
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        """Restore :meth:`state_dict` (the NeuRO config must match)."""
+        if state.get("neuro_config") != asdict(self.nc):
+            raise ValueError("checkpoint was written with a different NeuRO config")
+        super().load_state_dict(state)
+        self.calibrator.load_state_dict(state["calibrator"])
+        self.policy.q.fill_(self.calibrator.q)
+
+    # ------------------------------------------------------------ collection
+    def _begin_chunk(self, chunk: int) -> None:
+        super()._begin_chunk(chunk)
+        self._infos = self._reset_infos
+        self._phi = np.zeros(self.cfg.num_envs)
+
+    def _true_cells(self, cats: Tensor) -> Tensor:
+        return true_cells(self._infos, cats, self.nc.E, self.nc.cell)
+
+    def _potential(self, out: dict[str, Tensor]) -> np.ndarray:
+        """Φ = −robust value where a plan was made now, else the held Φ."""
+        ok = out["ok"].numpy()
+        return np.where(ok, -out["value"].double().numpy(), self._phi)
+
+    @torch.no_grad()
+    def collect(self) -> list[dict[str, float]]:
+        """One rollout with the mixture policy; fills both reward streams and the slot labels,
+        and logs the empirical coverage of the current ``q`` on this rollout's pairs."""
+        st, cfg, pol, nc = self.storage, self.cfg, self.policy, self.nc
+        N, gamma = cfg.num_envs, cfg.gamma
+        q = self.calibrator.q
+        self._rollout_q = q
+        episodes: list[dict[str, float]] = []
+        pairs_x: list[Tensor] = []
+        pairs_c: list[Tensor] = []
+        scores: list[Tensor] = []
+        n_plan = n_fail = 0
+        st.h0.copy_(self._h)
+        for t in range(cfg.rollout_len):
+            st.insert_obs(t, self._obs, self._masks)
+            valid, seen, direction, dist = self._labels
+            st.aux_valid[t], st.aux_seen[t] = valid, seen
+            st.aux_direction[t], st.aux_distance[t] = direction, dist
+            out = self.acting.step(self._obs, self._h, self._masks, self._ep_steps, q)
+            phi = self._potential(out)
+            if t > 0:  # complete r_task of the previous step of continuing episodes
+                cont = (1.0 - st.dones[t - 1]).numpy()
+                st.task_rewards[t - 1] += torch.as_tensor(gamma * phi * cont, dtype=torch.float32)
+            st.task_rewards[t] = torch.as_tensor(-phi, dtype=torch.float32)
+            self._phi = phi
+            cats = out["cats"]
+            cells = self._true_cells(cats)
+            have = cells >= 0
+            if bool(have.any()):
+                x = pol.target_features(out["h"], cats)[have.reshape(-1)]
+                c = cells[have]
+                pairs_x.append(x)
+                pairs_c.append(c)
+                scores.append(pol.score(x, c))
+            planned = out["planned"]
+            n_plan += int(planned.sum())
+            n_fail += int((planned & ~out["ok"]).sum())
+            actions = _sample(out["probs"], self.generator, deterministic=False)
+            st.actions[t] = actions
+            st.logprobs[t] = mixture_log_prob(out["logits"], out["pi_task"], nc.task_weight,
+                                              planned, actions)
+            st.values[t] = out["values"]
+            st.task_values[t] = out["task_values"]
+            st.planned[t], st.cats[t], st.cells[t] = planned, cats, cells
+            st.blocked[t] = out["blocked"]
+            obs, rew, term, trunc, infos = self.envs.step(actions.numpy())
+            rewards = torch.as_tensor(np.asarray(rew, dtype=np.float32))
+            done = np.logical_or(term, trunc)
+            self._ep_return += np.asarray(rew, dtype=np.float64)
+            self._ep_steps += 1
+            boot = np.nonzero(np.logical_and(trunc, np.logical_not(term)))[0]
+            if len(boot):
+                fobs = obs_to_tensors(
+                    {k: np.stack([infos["final_obs"][i][k] for i in boot]) for k in pol.obs_keys}
+                )
+                _, v_final, h_final = pol.step(fobs, out["h"][boot], torch.ones(len(boot)))
+                rewards[boot] += gamma * v_final
+                # the task stream: Φ(final) is the held Φ, plus the bootstrap γ V_task(final)
+                vt = pol.task_critic(h_final).squeeze(-1)
+                st.task_rewards[t, boot] += torch.as_tensor(
+                    gamma * phi[boot], dtype=torch.float32) + gamma * vt
+            st.rewards[t] = rewards
+            st.dones[t] = torch.as_tensor(done, dtype=torch.float32)
+            for i in np.nonzero(done)[0]:
+                ep = finished_episode_metrics(infos, int(i))
+                ep["return"] = float(self._ep_return[i])
+                ep["terminated"] = float(term[i])
+                episodes.append(ep)
+                self._ep_return[i] = 0.0
+                self._ep_steps[i] = 0
+                self._phi[i] = 0.0
+            self._obs = obs_to_tensors(obs)
+            self._labels = privileged_labels(infos, N)
+            self._infos = infos
+            self._h = out["h"]
+            self._masks = torch.as_tensor(1.0 - done.astype(np.float32))
+        out = self.acting.step(self._obs, self._h, self._masks, self._ep_steps, q)
+        cont = (1.0 - st.dones[-1]).numpy()
+        st.task_rewards[-1] += torch.as_tensor(gamma * self._potential(out) * cont,
+                                               dtype=torch.float32)
+        st.last_value.copy_(out["values"])
+        st.task_last_value.copy_(out["task_values"])
+        st.compute_returns(cfg.gamma, cfg.gae_lambda)
+        s = torch.cat(scores) if scores else torch.zeros(0)
+        self._collect_stats = {
+            "calib_q": float(q),
+            "calib_n": float(len(self.calibrator)),
+            "coverage": self.calibrator.coverage(s),
+            "planned_frac": n_plan / (cfg.rollout_len * N),
+            "plan_failures": float(n_fail),
+            "task_reward": float(st.task_rewards.mean()),
+        }
+        if pairs_x:
+            self.calibrator.add(torch.cat(pairs_x), torch.cat(pairs_c))
+        return episodes
+
+    # ---------------------------------------------------------------- update
+    def update(self) -> dict[str, float]:
+        """The PPO update, then the recalibration of ``q`` from the buffer (past rollouts)."""
+        stats = super().update()
+        stats.update(self._collect_stats)
+        pol = self.policy
+        q = self.calibrator.recalibrate(lambda x, c: pol.score(x, c))
+        pol.q.fill_(q)
+        stats["calib_q_next"] = float(q)
+        return stats
+
+    def minibatch_losses(self, mb: dict[str, Any], clip: float, stats: dict[str, Tensor]
+                         ) -> tuple[Tensor, Tensor, Tensor, dict[str, Tensor]]:
+        """``(env surrogate loss, task surrogate loss, shared loss, logs)`` of one minibatch;
+        ``stats`` holds the advantage means / stds of both streams."""
+        cfg, pol, nc = self.cfg, self.policy, self.nc
+        logits, values, feats, _ = pol.forward_seq(mb["obs"], mb["h0"], mb["masks"])
+        task_values = pol.task_critic(feats).squeeze(-1)
+        T, B = mb["masks"].shape
+        pi_net = torch.softmax(logits, -1)
+        planned = mb["planned"]
+        pi_task = pi_net
+        if nc.task_weight > 0 and bool(planned.any()):
+            flat = torch.nonzero(planned.reshape(-1)).squeeze(1)
+            tp = plan_steps(pol, self.grad_planner, feats.reshape(T * B, -1)[flat],
+                            mb["cats"].reshape(T * B, -1)[flat],
+                            mb["blocked"].reshape(T * B, -1)[flat],
+                            pi_net.reshape(T * B, -1)[flat], self._rollout_q)
+            pt = pi_net.reshape(T * B, -1).clone()
+            pt[flat] = tp.pi_task
+            pi_task = pt.view(T, B, -1)
+        logp = mixture_log_prob(logits, pi_task, nc.task_weight, planned, mb["actions"])
+        ratio = torch.exp(logp - mb["logprobs"])
+        losses = []
+        for key, m, s in (("advantages", stats["adv_mean"], stats["adv_std"]),
+                          ("task_advantages", stats["task_adv_mean"], stats["task_adv_std"])):
+            adv = mb[key]
+            if cfg.normalize_advantage:
+                adv = (adv - m) / (s + 1e-8)
+            surr = torch.min(ratio * adv, ratio.clamp(1 - clip, 1 + clip) * adv)
+            losses.append(-surr.mean())
+        value_loss = 0.5 * ((values - mb["returns"]) ** 2).mean()
+        task_value_loss = 0.5 * ((task_values - mb["task_returns"]) ** 2).mean()
+        logp_all = torch.log_softmax(logits, -1)
+        entropy = -(logp_all.exp() * logp_all).sum(-1).mean()
+        have = mb["cells"] >= 0
+        x = pol.target_features(feats.reshape(T * B, -1), mb["cats"].reshape(T * B, -1))
+        pred = pol.prediction_loss(x[have.reshape(-1)], mb["cells"][have])
+        shared = (cfg.value_coef * value_loss + nc.task_value_coef * task_value_loss
+                  - cfg.entropy_coef * entropy + nc.pred_coef * pred)
+        gap = (logp - mb["logprobs"])[planned].abs()
+        logs = {
+            "policy_loss": losses[0].detach(), "task_policy_loss": losses[1].detach(),
+            "value_loss": value_loss.detach(), "task_value_loss": task_value_loss.detach(),
+            "entropy": entropy.detach(), "prediction_loss": pred.detach(),
+            "approx_kl": (mb["logprobs"] - logp).mean().detach(),
+            "clip_frac": ((ratio - 1).abs() > clip).float().mean().detach(),
+            "logp_gap": gap.mean().detach() if gap.numel() else torch.zeros(()),
+        }
+        return losses[0], losses[1], shared, logs
+
+    def _epochs(self, clip: float, adv_mean: float, adv_std: float, sums: dict[str, float]) -> None:
+        """The PPO epochs: per minibatch, the aggregated surrogate direction plus the gradient
+        of the shared losses, clipped, one Adam step. ``logp_gap`` is the first minibatch's
+        (before any step of this update)."""
+        cfg, st = self.cfg, self.storage
+        stats = {"adv_mean": adv_mean, "adv_std": adv_std,
+                 "task_adv_mean": float(st.task_advantages.mean()),
+                 "task_adv_std": float(st.task_advantages.std())}
+        params = [p for p in self.policy.parameters() if p.requires_grad]
+        first = True
+        for _ in range(cfg.epochs):
+            for mb in st.minibatches(cfg.num_minibatches, self.generator):
+                l_env, l_task, shared, logs = self.minibatch_losses(mb, clip, stats)
+                self.optimizer.zero_grad(set_to_none=True)
+                if self.nc.task_weight == 0.0:  # no task stream: plain PPO on the env surrogate
+                    (l_env + shared).backward()
+                    weights = torch.tensor([1.0, 0.0])
+                else:
+                    self._aggregate(l_env, l_task, shared, params)
+                    weights = getattr(self.aggregator, "last_weights", None)
+                    if weights is None:
+                        weights = torch.as_tensor(self.nc.weights)
+                gn = torch.nn.utils.clip_grad_norm_(params, cfg.max_grad_norm)
+                self.optimizer.step()
+                logs["loss"] = (l_env + l_task + shared).detach()
+                logs["gvm_env_weight"] = weights[0].detach().float()
+                if not first:
+                    logs.pop("logp_gap")
+                for k, v in logs.items():
+                    sums[k] = sums.get(k, 0.0) + float(v)
+                sums["grad_norm"] = sums.get("grad_norm", 0.0) + float(gn)
+                first = False
+        n = cfg.epochs * cfg.num_minibatches
+        if "logp_gap" in sums:
+            sums["logp_gap"] *= n  # update() divides every sum by n; this one is a single value
+
+    def _aggregate(self, l_env: Tensor, l_task: Tensor, shared: Tensor,
+                   params: list[torch.nn.Parameter]) -> None:
+        """``p.grad`` = aggregator(∇L_env, ∇L_task) + ∇shared."""
+        rows = []
+        for loss in (l_env, l_task):
+            gs = torch.autograd.grad(loss, params, retain_graph=True, allow_unused=True)
+            rows.append(torch.cat([(g if g is not None else torch.zeros_like(p)).reshape(-1)
+                                   for g, p in zip(gs, params, strict=True)]))
+        direction = self.aggregator.combine(torch.stack(rows))
+        gs = torch.autograd.grad(shared, params, allow_unused=True)
+        offset = 0
+        for p, g in zip(params, gs, strict=True):
+            k = p.numel()
+            d = direction[offset: offset + k].view_as(p)
+            p.grad = (d + g if g is not None else d).clone()
+            offset += k
+
+
+@torch.no_grad()
+def evaluate_neuro(policy: NeuroPolicy, make_env: EnvFactory, episodes: int, num_envs: int = 4,
+                   seed: int = 0, deterministic: bool = False) -> list[dict[str, float]]:
+    """:func:`~tbro_domains.navigation.agents.ppo.evaluate_policy` for the NeuRO agent: acts with
+    the mixture (the planner of ``policy.neuro``, the calibrated ``policy.q``)."""
+    if episodes < 1:
+        raise ValueError(f"episodes must be >= 1, got {episodes}")
+    num_envs = max(1, min(num_envs, episodes))
+    quota = [episodes // num_envs + (1 if i < episodes % num_envs else 0) for i in range(num_envs)]
+    envs = make_vector_env(make_env, num_envs)
+    gen = torch.Generator().manual_seed(int(seed))
+    try:
+        env0 = envs.envs[0].unwrapped
+        n_slots = int(env0.num_goals) if env0.task == "umon" else 1
+        acting = NeuroActing(policy, make_planner(policy.neuro, policy.picnn, env0.task,
+                                                      policy.neuro.act_smoothed),
+                             n_slots)
+        obs, _ = envs.reset(seed=[int(seed) * 10_007 + i for i in range(num_envs)])
+        o = obs_to_tensors(obs)
+        h = policy.initial_state(num_envs)
+        masks = torch.zeros(num_envs)
+        ret = np.zeros(num_envs)
+        steps = np.zeros(num_envs, dtype=np.int64)
+        results: list[list[dict[str, float]]] = [[] for _ in range(num_envs)]
+        while any(len(results[i]) < quota[i] for i in range(num_envs)):
+            out = acting.step(o, h, masks, steps, float(policy.q))
+            h = out["h"]
+            a = _sample(out["probs"], gen, deterministic)
+            obs, rew, term, trunc, infos = envs.step(a.numpy())
+            ret += np.asarray(rew, dtype=np.float64)
+            steps += 1
+            done = np.logical_or(term, trunc)
+            for i in np.nonzero(done)[0]:
+                if len(results[i]) < quota[i]:
+                    ep = finished_episode_metrics(infos, int(i))
+                    ep.update({"return": float(ret[i]), "env": int(i), "episode": len(results[i])})
+                    results[i].append(ep)
+                ret[i] = 0.0
+                steps[i] = 0
+            o = obs_to_tensors(obs)
+            masks = torch.as_tensor(1.0 - done.astype(np.float32))
+    finally:
+        envs.close()
+    return [ep for per_env in results for ep in per_env]
+
+
+class NeuroActor:
+    """Stateful ``obs -> action`` callable of the NeuRO agent for one env (rendering helpers)."""
+
+    def __init__(self, policy: NeuroPolicy, task: str, n_slots: int, seed: int = 0,
+                 deterministic: bool = False) -> None:
+        self.policy, self.deterministic = policy, deterministic
+        self.acting = NeuroActing(policy, make_planner(policy.neuro, policy.picnn, task,
+                                                      policy.neuro.act_smoothed),
+                                  n_slots)
+        self.generator = torch.Generator().manual_seed(int(seed))
+        self.h = policy.initial_state(1)
+        self.masks = torch.zeros(1)
+        self.steps = np.zeros(1, dtype=np.int64)
+
+    @torch.no_grad()
+    def __call__(self, obs: dict[str, Any]) -> int:
+        o = obs_to_tensors({k: np.asarray(obs[k])[None] for k in self.policy.obs_keys})
+        out = self.acting.step(o, self.h, self.masks, self.steps, float(self.policy.q))
+        self.h, self.masks = out["h"], torch.ones(1)
+        self.steps += 1
+        return int(_sample(out["probs"], self.generator, self.deterministic)[0])
+
+
+def make_neuro_actor(policy: NeuroPolicy, env: gym.Env, seed: int = 0) -> NeuroActor:
+    """A :class:`NeuroActor` for ``env`` (reads its task and number of goals)."""
+    u = env.unwrapped
+    return NeuroActor(policy, u.task, int(u.num_goals) if u.task == "umon" else 1, seed)
+
+
+__all__ = ["NeuroActing", "NeuroActor", "NeuroStorage", "NeuroTrainer", "evaluate_neuro",
+           "make_neuro_actor", "true_cells"]
