@@ -61,7 +61,7 @@ from tbro_domains.navigation.planning_grid import blocked_cells, goal_cells
 
 class NeuroStorage(RolloutStorage):
     """:class:`RolloutStorage` plus the planning steps, target slots and their true cells, the
-    blocked cells, and the task stream (rewards, values, GAE)."""
+    blocked cells, and the task stream (potentials Φ, rewards, values, GAE)."""
 
     def __init__(self, T: int, N: int, observation_space: Any, obs_keys: tuple[str, ...],
                  hidden: int, n_slots: int, n_cells: int) -> None:
@@ -71,6 +71,7 @@ class NeuroStorage(RolloutStorage):
         self.cells = torch.full((T, N, n_slots), -1, dtype=torch.long)
         self.blocked = torch.zeros(T, N, n_cells)
         self.task_rewards = torch.zeros(T, N)
+        self.potentials = torch.zeros(T, N, dtype=torch.float64)
         self.task_values = torch.zeros(T, N)
         self.task_last_value = torch.zeros(N)
         self.task_advantages = torch.zeros(T, N)
@@ -235,6 +236,7 @@ class NeuroTrainer(PPOTrainer):
                 cont = (1.0 - st.dones[t - 1]).numpy()
                 st.task_rewards[t - 1] += torch.as_tensor(gamma * phi * cont, dtype=torch.float32)
             st.task_rewards[t] = torch.as_tensor(-phi, dtype=torch.float32)
+            st.potentials[t] = torch.as_tensor(phi)
             self._phi = phi
             cats = out["cats"]
             cells = self._true_cells(cats)

@@ -1,0 +1,244 @@
+"""The NeuRO agent: the mixture is a distribution whose log-probability reaches the PICNN through
+the planner (equal to finite differences), λ_b = 0 is the baseline agent exactly, and goals land
+in the planning cells a hand check says."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from tbro_domains.navigation.agents import NavPolicy, PolicyConfig, PPOConfig, PPOTrainer
+from tbro_domains.navigation.agents.neuro import (
+    NeuroConfig,
+    NeuroPolicy,
+    clamp_threshold,
+    make_planner,
+    mixture,
+    mixture_log_prob,
+    plan_steps,
+    target_slots,
+)
+from tbro_domains.navigation.agents.neuro_trainer import NeuroTrainer
+from tbro_domains.navigation.env.multion import MAP_OBJECTS, MAP_WALL, MultiONEnv
+from tbro_domains.navigation.planning_grid import blocked_cells, goal_cells
+from tbro_domains.navigation.train import make_env_factory
+
+torch.set_num_threads(1)
+
+SMALL = PolicyConfig(hidden=16, visual_dim=16, map_dim=16, goal_dim=4, action_dim=4)
+
+
+def factory(task: str = "smon", privileged: bool = True, m: int = 2):
+    return make_env_factory("oracleegomap", task, m=m, k=3, split="train", max_steps=12,
+                            crop_size=7, env_kwargs={"size": 9, "n_train_layouts": 2,
+                                                     "privileged_info": privileged})
+
+
+def neuro_policy(neuro: NeuroConfig, seed: int = 0, task: str = "smon") -> NeuroPolicy:
+    env = factory(task)()
+    torch.manual_seed(seed)
+    return NeuroPolicy(env.observation_space, 4, SMALL, neuro)
+
+
+# ------------------------------------------------------------------ the mixture and its gradient
+def tiny_instance(n_slots: int = 1, M: int = 2, seed: int = 3):
+    """A double-precision NeuRO policy and M planning steps with a finite q inside the range of
+    the targets' cell scores (so the threshold clamp is inactive)."""
+    pol = neuro_policy(NeuroConfig(picnn_hidden=4, temperature=0.1), seed=seed,
+                       task="umon" if n_slots > 1 else "smon").double()
+    gen = torch.Generator().manual_seed(seed)
+    feats = torch.randn(M, pol.cfg.hidden, generator=gen, dtype=torch.float64)
+    cats = torch.stack([torch.randperm(3, generator=gen)[:n_slots] for _ in range(M)])
+    blocked = torch.zeros(M, pol.n_cells, dtype=torch.float64)
+    pi_net = torch.softmax(torch.randn(M, 4, generator=gen, dtype=torch.float64), -1)
+    with torch.no_grad():
+        G = pol.cell_scores(pol.target_features(feats, cats))
+        q = float(G.median())
+        assert bool((clamp_threshold(q, G) == q).any())
+    return pol, feats, cats, blocked, pi_net, q
+
+
+@pytest.mark.parametrize("n_slots", [1, 2])
+def test_mixture_is_a_distribution(n_slots):
+    pol, feats, cats, blocked, pi_net, q = tiny_instance(n_slots, M=3)
+    for smooth in (False, True):
+        planner = make_planner(pol.neuro, pol.picnn, "umon" if n_slots > 1 else "smon", smooth)
+        with torch.no_grad():
+            tp = plan_steps(pol, planner, feats, cats, blocked, pi_net, q)
+        assert bool(tp.ok.all())
+        for lam in (0.0, 0.2, 0.9):
+            mix = mixture(pi_net, tp.pi_task, lam, torch.ones(3, dtype=torch.bool))
+            assert bool((mix >= 0).all())
+            assert torch.allclose(mix.sum(-1), torch.ones(3, dtype=torch.float64), atol=1e-12)
+        assert torch.allclose(tp.pi_task.sum(-1), torch.ones(3, dtype=torch.float64),
+                              atol=1e-9)
+        if not smooth:  # nature's worst cases (exact LP) are distributions over the V cells
+            assert torch.allclose(tp.beliefs.sum(-1),
+                                  torch.ones(3, n_slots, dtype=torch.float64), atol=1e-8)
+
+
+def test_log_probability_gradient_reaches_the_picnn_and_matches_finite_differences():
+    pol, feats, cats, blocked, pi_net, q = tiny_instance(1, M=2)
+    planner = make_planner(pol.neuro, pol.picnn, "smon", smooth=True)
+    actions = torch.tensor([1, 2])
+    planned = torch.ones(2, dtype=torch.bool)
+    logits = pi_net.log()
+
+    def objective() -> torch.Tensor:
+        tp = plan_steps(pol, planner, feats, cats, blocked, pi_net, q)
+        return mixture_log_prob(logits, tp.pi_task, 0.4, planned, actions).sum()
+
+    pol.zero_grad()
+    objective().backward()
+    grads = {n: p.grad for n, p in pol.picnn.named_parameters()}
+    assert sum(float(g.abs().sum()) for g in grads.values() if g is not None) > 1e-6
+    # the base network gets none (the features are fixed inputs here)
+    assert all(p.grad is None for n, p in pol.named_parameters() if not n.startswith("picnn"))
+    h = 1e-5
+    checked = 0
+    for name in ("b_lin.0.bias", "v_gate.1.bias", "b_lin.2.weight"):
+        p = dict(pol.picnn.named_parameters())[name]
+        g = grads[name].reshape(-1)
+        for j in torch.argsort(g.abs(), descending=True)[:2].tolist():
+            with torch.no_grad():
+                flat = p.view(-1)
+                old = float(flat[j])
+                flat[j] = old + h
+                up = float(objective())
+                flat[j] = old - h
+                down = float(objective())
+                flat[j] = old
+            fd = (up - down) / (2 * h)
+            assert fd == pytest.approx(float(g[j]), rel=1e-3, abs=1e-6), (name, j)
+            checked += abs(fd) > 1e-6
+    assert checked >= 3  # non-trivial derivatives were compared
+
+
+def test_a_deferred_stay_and_the_fallback_keep_the_mixture_exact():
+    pol, feats, cats, blocked, pi_net, q = tiny_instance(1, M=2)
+    planner = make_planner(pol.neuro, pol.picnn, "smon", smooth=False)
+    cats = cats.clone()
+    cats[1] = -1  # no remaining target: nothing to plan, π_task = π_net
+    with torch.no_grad():
+        tp = plan_steps(pol, planner, feats, cats, blocked, pi_net, q)
+    assert bool(tp.ok[0]) and not bool(tp.ok[1])
+    assert torch.equal(tp.pi_task[1], pi_net[1]) and float(tp.value[1]) == 0.0
+    planned = torch.tensor([True, False])
+    mix = mixture(pi_net, tp.pi_task, 0.3, planned)
+    assert torch.equal(mix[1], pi_net[1])
+
+
+# ------------------------------------------------------------------ λ_b = 0 is the baseline
+def test_zero_task_weight_reproduces_the_baseline_agent_exactly():
+    cfg = PPOConfig(num_envs=2, rollout_len=24, num_minibatches=1, epochs=1)
+    torch.manual_seed(0)
+    env = factory(privileged=False)()
+    base = NavPolicy(env.observation_space, 4, "oracleegomap", SMALL)
+    neuro = neuro_policy(NeuroConfig(task_weight=0.0), seed=0)
+    nstate = neuro.state_dict()
+    for k, v in base.state_dict().items():  # same init for the shared network
+        assert torch.equal(v, nstate[k]), k
+    tb = PPOTrainer(factory(privileged=False), base, cfg, seed=4, total_updates=1)
+    tn = NeuroTrainer(factory(), neuro, cfg, seed=4, total_updates=1)
+    for tr in (tb, tn):
+        tr._begin_chunk(0)
+        tr.collect()
+    sb, sn = tb.storage, tn.storage
+    assert torch.equal(sb.actions, sn.actions)
+    assert torch.equal(sb.logprobs, sn.logprobs)
+    assert torch.equal(sb.values, sn.values) and torch.equal(sb.dones, sn.dones)
+    assert not bool(sn.planned.any())
+    # the action distribution itself, on the whole rollout
+    with torch.no_grad():
+        logits, *_ = base.forward_seq({k: sb.obs[k] for k in base.obs_keys}, sb.h0, sb.masks)
+        out = tn.acting.step({k: sn.obs[k][5] for k in sn.obs}, torch.zeros(2, 16),
+                             sn.masks[5] * 0, np.zeros(2, dtype=np.int64), tn.calibrator.q)
+        ref = base.step({k: sb.obs[k][5] for k in base.obs_keys}, torch.zeros(2, 16),
+                        sb.masks[5] * 0)[0]
+    assert torch.equal(out["probs"], torch.softmax(ref, -1))
+    assert torch.isfinite(logits).all()
+    tb.close()
+    tn.close()
+
+
+# ------------------------------------------------------------------ the planning grid
+def test_goal_cells_on_hand_checked_poses():
+    E = 3  # cells 0 1 2 / 3 4 5 / 6 7 8 (row 0 ahead, agent at 4), outside = 9
+    agent = np.array([5, 5])
+    cases = [  # (goal, heading, cell): headings 0 east, 1 south, 2 west, 3 north
+        ((6, 5), 0, 1), ((5, 6), 0, 5), ((5, 4), 0, 3), ((4, 5), 0, 7), ((5, 5), 0, 4),
+        ((5, 6), 1, 1), ((4, 5), 1, 5), ((6, 6), 1, 0), ((4, 5), 2, 1), ((5, 4), 2, 5),
+        ((5, 4), 3, 1), ((6, 5), 3, 5), ((4, 4), 3, 0), ((6, 6), 3, 8),
+        ((7, 5), 0, 9), ((5, 7), 3, 9), ((5, 3), 0, 9),
+    ]
+    for goal, d, cell in cases:
+        assert int(goal_cells(np.array(goal), agent, np.array(d), E)) == cell, (goal, d)
+    # 3x3 env cells per planning cell: the agent's planning cell spans offsets -1..1
+    for fwd, cell in ((1, 4), (2, 1), (4, 1), (5, 9), (-1, 4), (-2, 7), (-4, 7), (-5, 9)):
+        g = np.array([5 + fwd, 5])
+        assert int(goal_cells(g, agent, np.array(0), E, cell=3)) == cell, fwd
+    # batched, E = 5 (agent at 12, outside 25)
+    # facing south, (7, 5) is 2 cells to the left: (row 2, col 0); (5, 8) is 3 ahead: outside
+    out = goal_cells(np.array([[[7, 5], [5, 8]]]), np.array([[[5, 5]]]), np.array([[1]]), 5)
+    assert out.tolist() == [[10, 25]]
+    with pytest.raises(ValueError, match="cell must be odd"):
+        goal_cells(np.array([1, 1]), agent, np.array(0), 3, cell=2)
+
+
+def test_goal_cells_agree_with_the_env_map_crop():
+    """The goal's category pixel in the oraclemap crop (no fog) is in the planning cell
+    that :func:`goal_cells` computes, for every heading."""
+    env = MultiONEnv(task="smon", m=1, k=2, agent="oraclemap", size=9, n_train_layouts=1,
+                     crop_size=7)
+    env.reset(seed=0)
+    walls = env.layouts[0].walls
+    free = [(x, y) for y in range(walls.shape[0]) for x in range(walls.shape[1])
+            if not walls[y, x]]
+    rng = np.random.default_rng(0)
+    checked = 0
+    for _ in range(30):
+        a, g = (free[i] for i in rng.choice(len(free), 2, replace=False))
+        d = int(rng.integers(4))
+        obs, info = env.reset(seed=1, options={"layout": 0, "agent_pos": a, "agent_dir": d,
+                                               "goal_cells": np.array([g]),
+                                               "goal_categories": np.array([1])})
+        pix = np.argwhere(obs["map"][MAP_OBJECTS + 1] > 0)
+        cell = int(goal_cells(np.array(g), np.array(a), np.array(d), E=7))
+        if len(pix) == 0:
+            assert cell == 49  # outside the crop, outside the grid
+            continue
+        r, c = pix[0]
+        assert cell == r * 7 + c, (a, g, d)
+        checked += 1
+    assert checked >= 5
+
+
+def test_blocked_cells_read_the_crop_walls():
+    maps = np.zeros((1, 4, 7, 7))
+    maps[0, MAP_WALL, 2, 3] = 1.0  # the pixel just ahead of the agent (3, 3)
+    maps[0, MAP_WALL, 0, 0] = 1.0  # a corner outside the 3x3 planning grid
+    b = blocked_cells(maps, 3)
+    assert b.shape == (1, 10) and b[0, 1] == 1.0 and b.sum() == 1.0
+    b3 = blocked_cells(maps, 2 + 1, cell=1)
+    assert np.array_equal(b, b3)
+    coarse = blocked_cells(maps, 1, cell=7)  # one planning cell = the whole crop
+    assert coarse[0, 0] == pytest.approx(2 / 49) and coarse[0, 1] == 0.0
+    with pytest.raises(ValueError, match="must fit in the map crop"):
+        blocked_cells(maps, 5, cell=3)
+
+
+def test_target_slots_and_config_errors():
+    goal = torch.tensor([[0.0, 1.0, 0.0], [1.0, 0.0, 1.0], [0.0, 0.0, 0.0]])
+    assert target_slots(goal, 2).tolist() == [[1, -1], [0, 2], [-1, -1]]
+    with pytest.raises(ValueError, match="n_slots"):
+        target_slots(goal, 1)
+    with pytest.raises(ValueError, match="task_weight"):
+        NeuroConfig(task_weight=1.0)
+    with pytest.raises(ValueError, match="aggregator"):
+        NeuroConfig(aggregator="mean")
+    with pytest.raises(ValueError, match="temperature"):
+        NeuroConfig(temperature=0.0)
+    with pytest.raises(ValueError, match="privileged_info"):
+        NeuroTrainer(factory(privileged=False), neuro_policy(NeuroConfig()),
+                     PPOConfig(num_envs=2, rollout_len=4, num_minibatches=1), 0, 1)
