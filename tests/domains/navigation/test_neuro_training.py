@@ -1,0 +1,125 @@
+"""NeuRO training on tiny houses: a few PPO updates run (GVM and the weighted sum), the
+calibration uses past rollouts only, the task reward is potential-based (it telescopes), and a
+resume from a chunk-boundary checkpoint gives exactly the uninterrupted run."""
+
+from __future__ import annotations
+
+import io
+import math
+
+import pytest
+import torch
+
+from tbro_domains.navigation.agents import PolicyConfig, PPOConfig
+from tbro_domains.navigation.agents.neuro import NeuroConfig, NeuroPolicy
+from tbro_domains.navigation.agents.neuro_trainer import NeuroTrainer, evaluate_neuro
+from tbro_domains.navigation.train import make_env_factory
+
+torch.set_num_threads(1)
+
+SMALL = PolicyConfig(hidden=16, visual_dim=16, map_dim=16, goal_dim=4, action_dim=4)
+PPO = PPOConfig(num_envs=2, rollout_len=16, num_minibatches=1, epochs=1, chunk_updates=2)
+
+
+def factory(task: str):
+    return make_env_factory("oracleegomap", task, m=2, k=3, split="train", max_steps=12,
+                            crop_size=7, env_kwargs={"size": 9, "n_train_layouts": 2,
+                                                     "privileged_info": True})
+
+
+def trainer(task: str, neuro: NeuroConfig, total: int = 3) -> NeuroTrainer:
+    make = factory(task)
+    env = make()
+    torch.manual_seed(0)
+    policy = NeuroPolicy(env.observation_space, 4, SMALL, neuro)
+    return NeuroTrainer(make, policy, PPO, seed=1, total_updates=total)
+
+
+@pytest.mark.parametrize("task,aggregator", [("smon", "gvm"), ("umon", "weighted")])
+def test_a_few_updates_run_and_calibrate_from_past_rollouts(task, aggregator):
+    tr = trainer(task, NeuroConfig(picnn_hidden=8, aggregator=aggregator))
+    before = {k: v.clone() for k, v in tr.policy.picnn.state_dict().items()}
+    rows = tr.train()
+    tr.close()
+    assert len(rows) == 3
+    for row in rows:
+        for key in ("policy_loss", "task_policy_loss", "value_loss", "task_value_loss",
+                    "prediction_loss", "grad_norm", "logp_gap"):
+            assert math.isfinite(row[key]), key
+        assert 0.0 <= row["coverage"] <= 1.0 and row["planned_frac"] == 1.0
+        assert row["plan_failures"] == 0.0
+        assert 0.0 <= row["gvm_env_weight"] <= 1.0
+    # the first rollout has no past: q = +inf (the whole simplex), coverage 1; each later
+    # rollout acts with the q recalibrated after the previous update, on the earlier pairs only
+    assert rows[0]["calib_q"] == math.inf and rows[0]["coverage"] == 1.0
+    assert rows[0]["calib_n"] == 0
+    for prev, row in zip(rows, rows[1:], strict=False):
+        assert row["calib_q"] == prev["calib_q_next"] and math.isfinite(row["calib_q"])
+        assert row["calib_n"] > prev["calib_n"]
+    if aggregator == "weighted":
+        assert rows[-1]["gvm_env_weight"] == pytest.approx(0.8)
+    changed = [k for k, v in tr.policy.picnn.state_dict().items() if not torch.equal(v, before[k])]
+    assert changed  # the PICNN trains
+
+
+def test_task_reward_is_potential_based():
+    """``r_task(t) = γ Φ(t+1) − Φ(t)`` inside episodes and ``−Φ(t)`` at a termination, so
+    over an episode ``Σ_t γ^t r_task`` telescopes to ``−Φ(s_0)``."""
+    tr = trainer("umon", NeuroConfig(picnn_hidden=8))
+    tr._begin_chunk(0)
+    tr.collect()
+    tr.close()
+    st, g = tr.storage, tr.cfg.gamma
+    T, N = st.rewards.shape
+    phi, r = st.potentials, st.task_rewards.double()
+    inside = 0
+    for i in range(N):
+        length = 0
+        for t in range(T):
+            length = 1 if st.masks[t, i] == 0 else length + 1
+            if st.dones[t, i] == 0 and t < T - 1:
+                assert float(r[t, i]) == pytest.approx(g * float(phi[t + 1, i])
+                                                       - float(phi[t, i]), abs=1e-5)
+                inside += 1
+            elif st.dones[t, i] == 1 and length < 12:  # terminated (12 is the step limit)
+                assert float(r[t, i]) == pytest.approx(-float(phi[t, i]), abs=1e-5)
+    assert inside >= 10
+    assert float(phi.abs().max()) > 0  # the robust values are not all zero
+
+
+def test_resume_from_a_chunk_boundary_is_exact():
+    neuro = NeuroConfig(picnn_hidden=8)
+    full = trainer("smon", neuro, total=3)
+    full.train()
+    full.close()
+    first = trainer("smon", neuro, total=3)
+    for _ in range(2):  # one chunk
+        first.train_update()
+    buf = io.BytesIO()
+    torch.save(first.state_dict(), buf)
+    first.close()
+    buf.seek(0)
+    resumed = trainer("smon", neuro, total=3)
+    resumed.load_state_dict(torch.load(buf, weights_only=False))
+    resumed.train()
+    resumed.close()
+    for (k, a), b in zip(full.policy.state_dict().items(), resumed.policy.state_dict().values(),
+                         strict=True):
+        assert torch.equal(a, b), k
+    assert full.calibrator.q == resumed.calibrator.q
+    skip = ("fps",)
+    for ra, rb in zip(full.rows, resumed.rows, strict=True):
+        assert {k: v for k, v in ra.items() if k not in skip} == pytest.approx(
+            {k: v for k, v in rb.items() if k not in skip}, nan_ok=True)
+    with pytest.raises(ValueError, match="NeuRO config"):
+        trainer("smon", NeuroConfig(picnn_hidden=8, alpha=0.2)).load_state_dict(
+            full.state_dict())
+
+
+def test_evaluation_acts_with_the_calibrated_planner():
+    tr = trainer("smon", NeuroConfig(picnn_hidden=8), total=2)
+    tr.train()
+    tr.close()
+    assert math.isfinite(float(tr.policy.q)) and float(tr.policy.q) == tr.calibrator.q
+    eps = evaluate_neuro(tr.policy, factory("smon"), episodes=3, num_envs=2, seed=0)
+    assert len(eps) == 3 and all({"success", "spl", "return"} <= set(ep) for ep in eps)
