@@ -1,4 +1,5 @@
-"""``tbro run navigation``: train a MultiON baseline agent with PPO + GRU and evaluate it.
+"""``tbro run navigation``: train a MultiON agent (a baseline or NeuRO) with PPO + GRU and
+evaluate it.
 
 Run folder layout (every file written atomically; a rerun into the same folder resumes from the
 last checkpoint and skips finished seeds)::
@@ -28,8 +29,10 @@ from tqdm.auto import tqdm
 import tbro
 from tbro.io import atomic_torch_save, atomic_write_csv, atomic_write_json, atomic_write_text
 from tbro_domains.navigation.agents import AGENTS, PolicyConfig, PPOConfig
+from tbro_domains.navigation.agents.neuro import NeuroConfig
 from tbro_domains.navigation.train import (
     METRICS,
+    NEURO_AGENT,
     aggregate_seeds,
     evaluate_splits,
     load_checkpoint,
@@ -42,6 +45,10 @@ from tbro_domains.navigation.train import (
 EVAL_SPLITS = ("train", "val", "test", "test_family")
 #: config keys that do not change training (so they may differ on a resume)
 EVAL_ONLY = ("seeds", "eval_splits", "eval_episodes", "eval_deterministic", "render")
+#: config keys of the NeuRO agent only (not part of a baseline run's training meta, so the
+#: baselines' existing run folders still resume)
+NEURO_KEYS = ("task_weight", "alpha", "plan_E", "plan_tau", "plan_every", "plan_temperature",
+              "planner", "aggregator")
 
 
 @dataclass(frozen=True)
@@ -49,8 +56,10 @@ class NavigationConfig:
     """MultiON experiment: one agent, one task, PPO for ``total_frames`` per seed, evaluation
     on unseen layouts."""
 
-    agent: Literal["nomap", "oraclemap", "oracleegomap", "oracleegomap_aux"] = "oracleegomap"
-    """Baseline agent: no map, an oracle map, an oracle egocentric map, or that plus auxiliary losses."""
+    agent: Literal[
+        "nomap", "oraclemap", "oracleegomap", "oracleegomap_aux", "neuro"
+    ] = "oracleegomap"
+    """Agent: no map, oracle map, oracle egocentric map (+aux losses), or NeuRO (egomap + planner)."""
     task: Literal["smon", "umon"] = "smon"
     """S-MON (find the goals in the given order) or U-MON (in any order)."""
     m: int = 2
@@ -103,11 +112,28 @@ class NavigationConfig:
     """Evaluate with the most likely action instead of sampling the policy."""
     render: bool = True
     """Render one test episode per seed to ``seed_S/episode.png``."""
+    task_weight: float = 0.2
+    """NeuRO only: λ_b, the planner's weight in the mixture policy (0 turns the planner off)."""
+    alpha: float = 0.1
+    """NeuRO only: miscoverage of the conformal target sets."""
+    plan_E: int = 3
+    """NeuRO only: side of the egocentric planning grid (planning cells, ≤ crop_size)."""
+    plan_tau: int = 4
+    """NeuRO only: planning horizon (moves per path)."""
+    plan_every: int = 1
+    """NeuRO only: run the planner every k steps of an episode (the network's policy between)."""
+    plan_temperature: float = 0.1
+    """NeuRO only: smoothing of the planner LP on the PPO gradient path (> 0)."""
+    planner: Literal["auto", "u_mon", "s_mon_star", "s_mon_sharp"] = "auto"
+    """NeuRO only: planner variant (auto: S-MON* for smon, U-MON* for umon)."""
+    aggregator: Literal["gvm", "weighted"] = "gvm"
+    """NeuRO only: combine the env and task PPO surrogates by GVM or a 0.8 / 0.2 weighted sum."""
 
     def __post_init__(self) -> None:
-        if self.agent not in AGENTS:
+        if self.agent not in AGENTS and self.agent != NEURO_AGENT:
             raise ValueError(
-                f"config key 'agent' must be one of {sorted(AGENTS)}, got {self.agent!r}"
+                f"config key 'agent' must be one of {sorted(AGENTS) + [NEURO_AGENT]}, "
+                f"got {self.agent!r}"
             )
         if self.task not in ("smon", "umon"):
             raise ValueError(f"config key 'task' must be 'smon' or 'umon', got {self.task!r}")
@@ -157,6 +183,16 @@ class NavigationConfig:
                 f"config key 'eval_splits' must be drawn from {list(EVAL_SPLITS)}, "
                 f"got {list(self.eval_splits)}"
             )
+        if self.agent == NEURO_AGENT:
+            if not (isinstance(self.plan_E, int) and 1 <= self.plan_E <= self.crop_size):
+                raise ValueError(
+                    f"config key 'plan_E' must be an int in [1, crop_size = {self.crop_size}], "
+                    f"got {self.plan_E!r}"
+                )
+            try:
+                self.neuro()
+            except ValueError as exc:
+                raise ValueError(f"config (agent 'neuro'): {exc}") from exc
 
     def ppo(self) -> PPOConfig:
         return PPOConfig(
@@ -177,15 +213,30 @@ class NavigationConfig:
             map_strides=tuple(self.map_strides),
         )
 
+    def neuro(self) -> NeuroConfig:
+        """NeuRO's settings from the ``NeuRO only`` keys (the rest at NeuroConfig's defaults)."""
+        return NeuroConfig(
+            task_weight=float(self.task_weight),
+            alpha=float(self.alpha),
+            E=self.plan_E,
+            tau=self.plan_tau,
+            plan_every=self.plan_every,
+            temperature=float(self.plan_temperature),
+            variant=None if self.planner == "auto" else self.planner,
+            aggregator=self.aggregator,
+        )
+
     def training_meta(self, seed: int) -> dict[str, Any]:
-        """The keys a checkpoint must agree on to be resumed."""
-        d = {k: v for k, v in asdict(self).items() if k not in EVAL_ONLY}
+        """The keys a checkpoint must agree on to be resumed (the NeuRO keys for NeuRO only)."""
+        skip = EVAL_ONLY if self.agent == NEURO_AGENT else EVAL_ONLY + NEURO_KEYS
+        d = {k: v for k, v in asdict(self).items() if k not in skip}
         d["seed"] = int(seed)
         return d
 
 
 class NavigationDomain(tbro.Domain):
-    """MultiON on minigrid: NoMap / OracleMap / OracleEgoMap (+aux) PPO + GRU baselines."""
+    """MultiON on minigrid: NoMap / OracleMap / OracleEgoMap (+aux) PPO + GRU baselines and the
+    NeuRO agent (``agent="neuro"``)."""
 
     name: ClassVar[str] = "navigation"
     Config: ClassVar[type] = NavigationConfig
@@ -326,6 +377,7 @@ class NavigationDomain(tbro.Domain):
             run_dir=sd,
             meta=meta,
             on_update=on_update,
+            neuro=cfg.neuro() if cfg.agent == NEURO_AGENT else None,
         )
         atomic_torch_save(policy.state_dict(), sd / "policy.pt")
         ep_rows, summary = evaluate_splits(

@@ -19,6 +19,7 @@ from tbro.config import from_dict
 from tbro_domains.navigation.domain import NavigationConfig
 from tbro_domains.navigation.train import (
     METRICS,
+    NEURO_AGENT,
     aggregate_seeds,
     build_policy,
     evaluate_splits,
@@ -70,7 +71,8 @@ def evaluate_run(
         weights = run_dir / f"seed_{seed}" / "policy.pt"
         if not weights.exists():
             raise FileNotFoundError(f"{weights} not found: seed {seed} has not finished training")
-        policy = build_policy(cfg.agent, factories[splits[0]], cfg.policy(), seed)
+        neuro = cfg.neuro() if cfg.agent == NEURO_AGENT else None
+        policy = build_policy(cfg.agent, factories[splits[0]], cfg.policy(), seed, neuro)
         policy.load_state_dict(torch.load(weights, map_location="cpu", weights_only=True))
         policy.eval()
         _, summary = evaluate_splits(

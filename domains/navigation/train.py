@@ -1,4 +1,5 @@
-"""Train / evaluate one MultiON baseline agent (one seed) with resumable, atomic outputs.
+"""Train / evaluate one MultiON agent (a baseline or NeuRO, one seed) with resumable, atomic
+outputs.
 
 ``NavigationDomain.run`` and ``benchmarks/nav_baselines.py`` both call these functions, so the
 numbers in the README come from the same code path as ``tbro run navigation``.
@@ -25,10 +26,18 @@ from tbro_domains.navigation.agents import (
     evaluate_policy,
     summarize,
 )
+from tbro_domains.navigation.agents.neuro import NEURO_ENV_AGENT, NeuroConfig, NeuroPolicy
+from tbro_domains.navigation.agents.neuro_trainer import (
+    NeuroTrainer,
+    evaluate_neuro,
+    make_neuro_actor,
+)
 
 ENV_ID = "tbro/MultiON-v0"
 MAKE_ID = f"tbro_domains.navigation:{ENV_ID}"  # gym.make imports (registers) the domain itself
 METRICS: tuple[str, ...] = ("success", "progress", "spl", "ppl")
+#: the agent name of NeuRO (not one of the baselines' ``AGENTS``)
+NEURO_AGENT = "neuro"
 
 
 def make_env_factory(
@@ -45,10 +54,15 @@ def make_env_factory(
     """A zero-argument constructor of ``tbro/MultiON-v0`` for the env-side ``agent`` input.
 
     The envs carry ``info["privileged"]`` only for agents with auxiliary heads (their labels)
-    unless ``env_kwargs`` sets ``privileged_info``: the other baselines never read it."""
-    env_agent, _, has_aux = agent_spec(agent)
+    unless ``env_kwargs`` sets ``privileged_info``: the other baselines never read it. NeuRO
+    (``agent="neuro"``) observes what OracleEgoMap does and reads the labels (its true target
+    cells)."""
+    if agent == NEURO_AGENT:
+        env_agent, labels = NEURO_ENV_AGENT, True
+    else:
+        env_agent, _, labels = agent_spec(agent)
     kwargs = dict(env_kwargs or {})
-    kwargs.setdefault("privileged_info", has_aux)
+    kwargs.setdefault("privileged_info", labels)
 
     def make() -> gym.Env:
         return gym.make(
@@ -69,12 +83,16 @@ def make_env_factory(
 
 
 def build_policy(
-    agent: str, make_env: Callable[[], gym.Env], policy_cfg: PolicyConfig, seed: int
+    agent: str, make_env: Callable[[], gym.Env], policy_cfg: PolicyConfig, seed: int,
+    neuro: NeuroConfig | None = None,
 ) -> NavPolicy:
-    """A freshly initialised policy; the init depends only on ``seed``."""
+    """A freshly initialised policy (a :class:`NeuroPolicy` with ``neuro``'s settings for
+    ``agent="neuro"``); the init depends only on ``seed``."""
     env = make_env()
     try:
         torch.manual_seed(int(seed))
+        if agent == NEURO_AGENT:
+            return NeuroPolicy(env.observation_space, int(env.action_space.n), policy_cfg, neuro)
         return NavPolicy(env.observation_space, int(env.action_space.n), agent, policy_cfg)
     finally:
         env.close()
@@ -104,18 +122,21 @@ def train_seed(
     run_dir: Path | None = None,
     meta: dict[str, Any] | None = None,
     on_update: Callable[[dict[str, float]], None] | None = None,
+    neuro: NeuroConfig | None = None,
 ) -> tuple[NavPolicy, list[dict[str, float]]]:
     """Train one agent; with ``run_dir``, checkpoint atomically at every chunk boundary and
     resume from ``run_dir/checkpoint.pt`` (identical result to an uninterrupted run).
 
     ``meta`` (e.g. the run config) is stored in the checkpoint; a resume with different ``meta``
     raises, naming the differing keys, instead of silently mixing two experiments.
+    ``agent="neuro"`` trains with :class:`NeuroTrainer` (settings ``neuro``).
     """
     from tbro.io import atomic_torch_save, atomic_write_csv
 
-    policy = build_policy(agent, make_env, policy_cfg, seed)
+    policy = build_policy(agent, make_env, policy_cfg, seed, neuro)
     n_updates = total_updates_for(total_frames, ppo)
-    trainer = PPOTrainer(make_env, policy, ppo, seed=seed, total_updates=n_updates)
+    trainer_cls = NeuroTrainer if agent == NEURO_AGENT else PPOTrainer
+    trainer = trainer_cls(make_env, policy, ppo, seed=seed, total_updates=n_updates)
     meta = dict(meta or {})
     ckpt_path = run_dir / "checkpoint.pt" if run_dir is not None else None
     state = load_checkpoint(ckpt_path) if ckpt_path is not None else None
@@ -150,11 +171,13 @@ def evaluate_splits(
     deterministic: bool = False,
 ) -> tuple[list[dict[str, Any]], dict[str, dict[str, float]]]:
     """Evaluate on each split: per-episode rows (with a ``split`` column) and per-split
-    mean / std of Success, Progress, SPL, PPL and the return."""
+    mean / std of Success, Progress, SPL, PPL and the return (a :class:`NeuroPolicy` acts with
+    its planner mixture)."""
     rows: list[dict[str, Any]] = []
     summary: dict[str, dict[str, float]] = {}
+    evaluate = evaluate_neuro if isinstance(policy, NeuroPolicy) else evaluate_policy
     for split, make in factories.items():
-        eps = evaluate_policy(
+        eps = evaluate(
             policy, make, episodes, num_envs, seed=seed, deterministic=deterministic
         )
         summary[split] = summarize(eps, METRICS + ("return",))
@@ -189,8 +212,8 @@ def save_episode_render(
 
     env = make_render_env()
     try:
-        return save_episode_strip(
-            env, path, policy=PolicyActor(policy, seed=seed), seed=seed, max_frames=24, every=2
-        )
+        actor = (make_neuro_actor(policy, env, seed) if isinstance(policy, NeuroPolicy)
+                 else PolicyActor(policy, seed=seed))
+        return save_episode_strip(env, path, policy=actor, seed=seed, max_frames=24, every=2)
     finally:
         env.close()
