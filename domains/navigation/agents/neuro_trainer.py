@@ -25,7 +25,8 @@ default) and never when ``λ_b = 0``: then the trainer collects exactly the base
 
 from __future__ import annotations
 
-from dataclasses import asdict
+from collections.abc import Iterator
+from dataclasses import asdict, replace
 from typing import Any
 
 import gymnasium as gym
@@ -84,7 +85,7 @@ class NeuroStorage(RolloutStorage):
             self.task_rewards, self.task_values, self.dones, self.task_last_value, gamma, lam)
 
     def minibatches(self, num_minibatches: int, generator: torch.Generator | None = None
-                    ) -> Any:
+                    ) -> Iterator[dict[str, Any]]:
         """The base minibatches (same shuffling) with the NeuRO fields of the same envs."""
         for mb in super().minibatches(num_minibatches, generator):
             idx = mb["env_idx"]
@@ -426,9 +427,12 @@ class NeuroTrainer(PPOTrainer):
 
 @torch.no_grad()
 def evaluate_neuro(policy: NeuroPolicy, make_env: EnvFactory, episodes: int, num_envs: int = 4,
-                   seed: int = 0, deterministic: bool = False) -> list[dict[str, float]]:
+                   seed: int = 0, deterministic: bool = False,
+                   variant: str | None = None) -> list[dict[str, float]]:
     """:func:`~tbro_domains.navigation.agents.ppo.evaluate_policy` for the NeuRO agent: acts with
-    the mixture (the planner of ``policy.neuro``, the calibrated ``policy.q``)."""
+    the mixture (the planner of ``policy.neuro``, the calibrated ``policy.q``). ``variant``
+    swaps the planner (e.g. U-MON* / S-MON* / S-MON# on S-MON) without retraining: the sets
+    and ``q`` are the same, only the game changes."""
     if episodes < 1:
         raise ValueError(f"episodes must be >= 1, got {episodes}")
     num_envs = max(1, min(num_envs, episodes))
@@ -438,8 +442,8 @@ def evaluate_neuro(policy: NeuroPolicy, make_env: EnvFactory, episodes: int, num
     try:
         env0 = envs.envs[0].unwrapped
         n_slots = int(env0.num_goals) if env0.task == "umon" else 1
-        acting = NeuroActing(policy, make_planner(policy.neuro, policy.picnn, env0.task,
-                                                      policy.neuro.act_smoothed),
+        nc = policy.neuro if variant is None else replace(policy.neuro, variant=variant)
+        acting = NeuroActing(policy, make_planner(nc, policy.picnn, env0.task, nc.act_smoothed),
                              n_slots)
         obs, _ = envs.reset(seed=[int(seed) * 10_007 + i for i in range(num_envs)])
         o = obs_to_tensors(obs)

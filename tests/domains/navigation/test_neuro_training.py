@@ -123,3 +123,10 @@ def test_evaluation_acts_with_the_calibrated_planner():
     assert math.isfinite(float(tr.policy.q)) and float(tr.policy.q) == tr.calibrator.q
     eps = evaluate_neuro(tr.policy, factory("smon"), episodes=3, num_envs=2, seed=0)
     assert len(eps) == 3 and all({"success", "spl", "return"} <= set(ep) for ep in eps)
+    # the planner swaps at evaluation without retraining (same sets, another game) ...
+    for variant in ("u_mon", "s_mon_sharp"):
+        assert len(evaluate_neuro(tr.policy, factory("smon"), 2, 2, seed=0,
+                                  variant=variant)) == 2
+    # ... where the game fits the task: S-MON plans for one target, U-MON has two left
+    with pytest.raises(ValueError, match="plans for one target"):
+        evaluate_neuro(tr.policy, factory("umon"), 2, 2, seed=0, variant="s_mon_star")
