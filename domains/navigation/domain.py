@@ -48,7 +48,7 @@ EVAL_ONLY = ("seeds", "eval_splits", "eval_episodes", "eval_deterministic", "ren
 #: config keys of the NeuRO agent only (not part of a baseline run's training meta, so the
 #: baselines' existing run folders still resume)
 NEURO_KEYS = ("task_weight", "alpha", "plan_E", "plan_tau", "plan_every", "plan_temperature",
-              "planner", "aggregator")
+              "planner", "aggregator", "act_planner")
 
 
 @dataclass(frozen=True)
@@ -128,6 +128,8 @@ class NavigationConfig:
     """NeuRO only: planner variant (auto: S-MON* for smon, U-MON* for umon)."""
     aggregator: Literal["gvm", "weighted"] = "gvm"
     """NeuRO only: combine the env and task PPO surrogates by GVM or a 0.8 / 0.2 weighted sum."""
+    act_planner: Literal["game", "smoothed"] = "game"
+    """NeuRO only: act with the exact LP (fast) or the smoothed one PPO differentiates."""
 
     def __post_init__(self) -> None:
         if self.agent not in AGENTS and self.agent != NEURO_AGENT:
@@ -224,6 +226,7 @@ class NavigationConfig:
             temperature=float(self.plan_temperature),
             variant=None if self.planner == "auto" else self.planner,
             aggregator=self.aggregator,
+            act_smoothed=self.act_planner == "smoothed",
         )
 
     def training_meta(self, seed: int) -> dict[str, Any]:

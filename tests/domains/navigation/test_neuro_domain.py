@@ -59,6 +59,8 @@ def test_neuro_keys_are_validated_and_stay_out_of_baseline_metas() -> None:
     neuro = NavigationConfig(agent="neuro", task_weight=0.1)
     assert neuro.training_meta(0)["task_weight"] == 0.1
     assert neuro.neuro().task_weight == 0.1 and neuro.neuro().variant is None
+    assert not neuro.neuro().act_smoothed
+    assert NavigationConfig(agent="neuro", act_planner="smoothed").neuro().act_smoothed
     with pytest.raises(ValueError, match="task_weight"):
         NavigationConfig(agent="neuro", task_weight=1.5)
     with pytest.raises(ValueError, match="plan_E"):

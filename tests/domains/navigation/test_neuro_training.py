@@ -130,3 +130,13 @@ def test_evaluation_acts_with_the_calibrated_planner():
     # ... where the game fits the task: S-MON plans for one target, U-MON has two left
     with pytest.raises(ValueError, match="plans for one target"):
         evaluate_neuro(tr.policy, factory("umon"), 2, 2, seed=0, variant="s_mon_star")
+
+
+def test_acting_with_the_smoothed_planner_makes_the_ratio_one_at_the_update_start():
+    """With ``act_smoothed`` the behaviour policy is the one PPO differentiates: the recomputed
+    log-probabilities (through the qp backend, in other batches) equal the stored ones."""
+    tr = trainer("umon", NeuroConfig(picnn_hidden=8, act_smoothed=True), total=2)
+    rows = tr.train()
+    tr.close()
+    assert all(row["logp_gap"] < 1e-6 for row in rows)
+    assert rows[0]["planned_frac"] == 1.0
