@@ -48,7 +48,7 @@ EVAL_ONLY = ("seeds", "eval_splits", "eval_episodes", "eval_deterministic", "ren
 #: config keys of the NeuRO agent only (not part of a baseline run's training meta, so the
 #: baselines' existing run folders still resume)
 NEURO_KEYS = ("task_weight", "alpha", "plan_E", "plan_tau", "plan_every", "plan_temperature",
-              "planner", "aggregator", "act_planner")
+              "planner", "aggregator", "act_planner", "ablation")
 
 
 @dataclass(frozen=True)
@@ -130,6 +130,8 @@ class NavigationConfig:
     """NeuRO only: combine the env and task PPO surrogates by GVM or a 0.8 / 0.2 weighted sum."""
     act_planner: Literal["game", "smoothed"] = "game"
     """NeuRO only: act with the exact LP (fast) or the smoothed one PPO differentiates."""
+    ablation: Literal["none", "nominal_planner", "eto"] = "none"
+    """NeuRO only: the full agent, the nominal planner (point forecast), or ETO (no task gradient)."""
 
     def __post_init__(self) -> None:
         if self.agent not in AGENTS and self.agent != NEURO_AGENT:
@@ -227,6 +229,7 @@ class NavigationConfig:
             variant=None if self.planner == "auto" else self.planner,
             aggregator=self.aggregator,
             act_smoothed=self.act_planner == "smoothed",
+            ablation=self.ablation,
         )
 
     def training_meta(self, seed: int) -> dict[str, Any]:

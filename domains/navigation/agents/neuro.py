@@ -22,6 +22,7 @@ then the whole simplex.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import torch
@@ -33,11 +34,13 @@ import tbro
 from tbro.aggregators import AGGREGATORS
 from tbro_domains.navigation.agents.policy import NavPolicy, PolicyConfig
 from tbro_domains.navigation.path_library import PathLibrary
-from tbro_domains.navigation.planner import VARIANTS, Plan, SearchPlanner
+from tbro_domains.navigation.planner import VARIANTS, NominalPlanner, Plan, SearchPlanner
 from tbro_domains.navigation.planning_grid import check_grid
 
 #: the env-side agent NeuRO builds on
 NEURO_ENV_AGENT = "oracleegomap"
+#: NeuroConfig.ablation values: the full agent, the nominal planner, estimate-then-optimize
+ABLATIONS = ("none", "nominal_planner", "eto")
 
 
 @dataclass(frozen=True)
@@ -61,7 +64,11 @@ class NeuroConfig:
     gradients at the GRU state; ``act_smoothed`` acts with the smoothed planner too (then the
     behaviour policy is the one PPO differentiates, ratio 1 at the update's start; the default
     acts with the exact LP, faster, and PPO's ratio carries the difference: where the LP has
-    tied optimal plans, e.g. before calibration, the two differ most).
+    tied optimal plans, e.g. before calibration, the two differ most). ``ablation``:
+    ``"nominal_planner"`` plans against the point forecast ``softmax(−g(x_i, e_v))`` (no set;
+    :class:`~tbro_domains.navigation.planner.NominalPlanner`, entropic smoothing ρ on the
+    gradient path) with the same FOUND rule; ``"eto"`` (estimate-then-optimize) stops the task
+    gradient at the planner, so the PICNN learns from its prediction loss only.
     """
 
     task_weight: float = 0.2
@@ -86,6 +93,7 @@ class NeuroConfig:
     calib_capacity: int = 4096
     detach_features: bool = False
     act_smoothed: bool = False
+    ablation: str = "none"
 
     def __post_init__(self) -> None:
         tw = self.task_weight
@@ -116,6 +124,9 @@ class NeuroConfig:
             raise ValueError(f"NeuroConfig.weights must be two positive numbers (environment, "
                              f"task), got {self.weights!r}")
         object.__setattr__(self, "weights", tuple(float(x) for x in w))
+        if self.ablation not in ABLATIONS:
+            raise ValueError(f"NeuroConfig.ablation must be one of {list(ABLATIONS)}, got "
+                             f"{self.ablation!r}")
 
     def library(self) -> PathLibrary:
         """The planner's path library."""
@@ -197,12 +208,17 @@ def clamp_threshold(q: float, scores: Tensor, margin: float = 1e-4) -> Tensor:
 
 
 def make_planner(neuro: NeuroConfig, picnn: tbro.PICNN, task: str,
-                 smooth: bool) -> SearchPlanner:
+                 smooth: bool) -> SearchPlanner | NominalPlanner:
     """The acting planner (exact LP, fast ``"game"`` backend) or, with ``smooth``, the
-    differentiable one of the update (``"qp"``, temperature ρ)."""
-    kw = dict(variant=neuro.resolved_variant(task), kappa=neuro.kappa,
-              block_penalty=neuro.block_penalty, success_radius=neuro.success_radius,
-              found_threshold=neuro.found_threshold)
+    differentiable one of the update (``"qp"``, temperature ρ); the nominal planner (exact or
+    entropic smoothing ρ) for ``ablation="nominal_planner"``."""
+    kw: dict[str, Any] = dict(variant=neuro.resolved_variant(task), kappa=neuro.kappa,
+                              block_penalty=neuro.block_penalty,
+                              success_radius=neuro.success_radius,
+                              found_threshold=neuro.found_threshold)
+    if neuro.ablation == "nominal_planner":
+        return NominalPlanner(neuro.library(), temperature=neuro.temperature if smooth else 0.0,
+                              **kw)
     if smooth:
         kw.update(backend="qp", temperature=neuro.temperature)
     return SearchPlanner.from_picnn(neuro.library(), picnn, **kw)
@@ -212,19 +228,25 @@ def make_planner(neuro: NeuroConfig, picnn: tbro.PICNN, task: str,
 class TaskPlan:
     """The planner's output for M steps: ``pi_task`` (M, 4) (``π_net`` where nothing was
     planned or the LP failed), the robust ``value`` (M,) (0 there), ``ok`` (M,) whether a plan
-    was made, ``beliefs`` (M, n_slots, V) nature's worst case (NaN where none)."""
+    was made, ``beliefs`` (M, n_slots, V) nature's worst case (NaN where none), ``informative``
+    (M,) the fraction of the step's targets whose set is smaller than the whole simplex
+    (``q < max_v g(x_i, e_v)``; only those carry a task gradient to the PICNN)."""
 
     pi_task: Tensor
     value: Tensor
     ok: Tensor
     beliefs: Tensor
+    informative: Tensor
 
 
-def plan_steps(policy: NeuroPolicy, planner: SearchPlanner, feats: Tensor, cats: Tensor,
-               blocked: Tensor, pi_net: Tensor, q: float) -> TaskPlan:
+def plan_steps(policy: NeuroPolicy, planner: SearchPlanner | NominalPlanner, feats: Tensor,
+               cats: Tensor, blocked: Tensor, pi_net: Tensor, q: float,
+               task_gradient: bool = True) -> TaskPlan:
     """Plan for M steps: GRU features (M, H), target slots (M, n_slots) (−1 padded), blocked
     cells (M, V), the network's policy (M, 4), the conformal ``q``. Steps are grouped by their
-    number of remaining targets (one LP shape per group); steps with none get ``π_net``."""
+    number of remaining targets (one LP shape per group); steps with none get ``π_net``.
+    ``task_gradient=False`` (ETO) computes the sets without a graph: ``π_task`` then depends on
+    the parameters only through the deferred ``π_net``."""
     M, S = cats.shape
     V = policy.n_cells
     n = (cats >= 0).sum(1)
@@ -232,18 +254,24 @@ def plan_steps(policy: NeuroPolicy, planner: SearchPlanner, feats: Tensor, cats:
     value = pi_net.new_zeros(M)
     ok = torch.zeros(M, dtype=torch.bool)
     beliefs = torch.full((M, S, V), float("nan"), dtype=pi_net.dtype)
+    informative = torch.zeros(M)
     if planner.single_target and bool((n > 1).any()):
         raise ValueError(f"planner variant {planner.variant!r} plans for one target, but a step "
                          f"has {int(n.max())} remaining")
     for nv in sorted(set(n.tolist()) - {0}):
         idx = torch.nonzero(n == nv).squeeze(1)
-        x = policy.target_features(feats[idx], cats[idx, :nv])
-        G = policy.cell_scores(x)
-        nominal = torch.softmax(-G, 1).view(len(idx), nv, V)
-        lift = policy.picnn.lift(x, clamp_threshold(q, G))
-        A = lift.A.view(len(idx), nv, *lift.A.shape[1:]).double()
-        b = lift.b.view(len(idx), nv, -1).double()
-        plan: Plan = planner(A, b, blocked[idx].double(), nominal.detach().double())
+        with torch.set_grad_enabled(task_gradient and torch.is_grad_enabled()):
+            x = policy.target_features(feats[idx], cats[idx, :nv])
+            G = policy.cell_scores(x)
+            informative[idx] = (q < G.detach().max(1).values).float().view(-1, nv).mean(1)
+            nominal = torch.softmax(-G.double(), 1).view(len(idx), nv, V)
+            if isinstance(planner, NominalPlanner):
+                plan: Plan = planner(nominal, blocked[idx].double())
+            else:
+                lift = policy.picnn.lift(x, clamp_threshold(q, G))
+                A = lift.A.view(len(idx), nv, *lift.A.shape[1:]).double()
+                b = lift.b.view(len(idx), nv, -1).double()
+                plan = planner(A, b, blocked[idx].double(), nominal.detach())
         probs = torch.nan_to_num(plan.action_probs(pi_net[idx].double())).to(pi_net.dtype)
         good = plan.ok
         pi_task[idx] = torch.where(good[:, None], probs, pi_net[idx])
@@ -252,7 +280,7 @@ def plan_steps(policy: NeuroPolicy, planner: SearchPlanner, feats: Tensor, cats:
         ok[idx] = good
         if plan.beliefs is not None:
             beliefs[idx, :nv] = plan.beliefs.detach().to(beliefs.dtype)
-    return TaskPlan(pi_task, value, ok, beliefs)
+    return TaskPlan(pi_task, value, ok, beliefs, informative)
 
 
 def mixture(pi_net: Tensor, pi_task: Tensor, task_weight: float, planned: Tensor) -> Tensor:

@@ -56,7 +56,7 @@ from tbro_domains.navigation.agents.ppo import (
 )
 from tbro_domains.navigation.agents.rollout_calibration import RolloutCalibrator
 from tbro_domains.navigation.agents.storage import RolloutStorage, compute_gae
-from tbro_domains.navigation.planner import SearchPlanner
+from tbro_domains.navigation.planner import NominalPlanner, SearchPlanner
 from tbro_domains.navigation.planning_grid import blocked_cells, goal_cells
 
 
@@ -118,7 +118,8 @@ def true_cells(infos: dict[str, Any], cats: Tensor, E: int, cell: int) -> Tensor
 class NeuroActing:
     """One acting step of the NeuRO agent for N envs (shared by training and evaluation)."""
 
-    def __init__(self, policy: NeuroPolicy, planner: SearchPlanner, n_slots: int) -> None:
+    def __init__(self, policy: NeuroPolicy, planner: SearchPlanner | NominalPlanner,
+                 n_slots: int) -> None:
         self.policy, self.planner, self.n_slots = policy, planner, int(n_slots)
         self.nc = policy.neuro
 
@@ -139,14 +140,17 @@ class NeuroActing:
         pi_task = pi_net.clone()
         value = torch.zeros(N)
         ok = torch.zeros(N, dtype=torch.bool)
+        informative = torch.zeros(N)
         if bool(planned.any()):
             idx = torch.nonzero(planned).squeeze(1)
             tp: TaskPlan = plan_steps(pol, self.planner, h_new[idx], cats[idx], blocked[idx],
                                       pi_net[idx], q)
             pi_task[idx], value[idx], ok[idx] = tp.pi_task, tp.value, tp.ok
+            informative[idx] = tp.informative
         probs = mixture(pi_net, pi_task, nc.task_weight, planned)
         return {"logits": logits, "values": values, "h": h_new, "pi_task": pi_task,
                 "probs": probs, "planned": planned, "value": value, "ok": ok, "cats": cats,
+                "informative": informative,
                 "blocked": blocked, "task_values": pol.task_critic(h_new).squeeze(-1)}
 
 
@@ -225,6 +229,7 @@ class NeuroTrainer(PPOTrainer):
         pairs_c: list[Tensor] = []
         scores: list[Tensor] = []
         n_plan = n_fail = 0
+        n_informative = 0.0
         st.h0.copy_(self._h)
         for t in range(cfg.rollout_len):
             st.insert_obs(t, self._obs, self._masks)
@@ -251,6 +256,7 @@ class NeuroTrainer(PPOTrainer):
             planned = out["planned"]
             n_plan += int(planned.sum())
             n_fail += int((planned & ~out["ok"]).sum())
+            n_informative += float(out["informative"][planned].sum())
             actions = _sample(out["probs"], self.generator, deterministic=False)
             st.actions[t] = actions
             st.logprobs[t] = mixture_log_prob(out["logits"], out["pi_task"], nc.task_weight,
@@ -304,6 +310,7 @@ class NeuroTrainer(PPOTrainer):
             "coverage": self.calibrator.coverage(s),
             "planned_frac": n_plan / (cfg.rollout_len * N),
             "plan_failures": float(n_fail),
+            "sets_informative": n_informative / max(n_plan, 1),
             "task_reward": float(st.task_rewards.mean()),
         }
         if pairs_x:
@@ -337,7 +344,8 @@ class NeuroTrainer(PPOTrainer):
             tp = plan_steps(pol, self.grad_planner, feats.reshape(T * B, -1)[flat],
                             mb["cats"].reshape(T * B, -1)[flat],
                             mb["blocked"].reshape(T * B, -1)[flat],
-                            pi_net.reshape(T * B, -1)[flat], self._rollout_q)
+                            pi_net.reshape(T * B, -1)[flat], self._rollout_q,
+                            task_gradient=nc.ablation != "eto")
             pt = pi_net.reshape(T * B, -1).clone()
             pt[flat] = tp.pi_task
             pi_task = pt.view(T, B, -1)

@@ -61,6 +61,7 @@ def test_neuro_keys_are_validated_and_stay_out_of_baseline_metas() -> None:
     assert neuro.neuro().task_weight == 0.1 and neuro.neuro().variant is None
     assert not neuro.neuro().act_smoothed
     assert NavigationConfig(agent="neuro", act_planner="smoothed").neuro().act_smoothed
+    assert NavigationConfig(agent="neuro", ablation="eto").neuro().ablation == "eto"
     with pytest.raises(ValueError, match="task_weight"):
         NavigationConfig(agent="neuro", task_weight=1.5)
     with pytest.raises(ValueError, match="plan_E"):

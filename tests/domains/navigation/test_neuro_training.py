@@ -17,6 +17,7 @@ from tbro_domains.navigation.train import make_env_factory
 
 torch.set_num_threads(1)
 
+ALPHA = 0.5  # q below most vertex scores: informative sets (see the docstring)
 SMALL = PolicyConfig(hidden=16, visual_dim=16, map_dim=16, goal_dim=4, action_dim=4)
 PPO = PPOConfig(num_envs=2, rollout_len=16, num_minibatches=1, epochs=1, chunk_updates=2)
 
@@ -140,3 +141,37 @@ def test_acting_with_the_smoothed_planner_makes_the_ratio_one_at_the_update_star
     tr.close()
     assert all(row["logp_gap"] < 1e-6 for row in rows)
     assert rows[0]["planned_frac"] == 1.0
+
+
+@pytest.mark.parametrize("ablation", ["none", "nominal_planner", "eto"])
+def test_the_ppo_surrogate_reaches_the_picnn_only_through_the_planner(ablation):
+    """In the update, the environment surrogate's gradient reaches the PICNN (through the
+    smoothed planner, or through the nominal planner's forecast) — except for ETO, where only
+    the prediction loss trains it; with λ_b = 0 it never does. (Before the first calibration
+    q = +inf: every set is the whole simplex whatever the PICNN, so there is no such gradient
+    yet, nor where q is above every cell's score; the rollout here acts with a calibrated q
+    at α = 0.5, which makes most sets smaller than the simplex.)"""
+    for weight in (0.2, 0.0):
+        tr = trainer("smon", NeuroConfig(picnn_hidden=8, ablation=ablation, task_weight=weight, alpha=ALPHA),
+                     total=2)
+        tr.train_update()
+        assert math.isfinite(tr.calibrator.q)
+        tr.collect()
+        if weight > 0:
+            assert tr._collect_stats["sets_informative"] > 0.5
+        tr.close()
+        st = tr.storage
+        stats = {"adv_mean": float(st.advantages.mean()), "adv_std": float(st.advantages.std()),
+                 "task_adv_mean": 0.0, "task_adv_std": 1.0}
+        mb = next(st.minibatches(1, torch.Generator().manual_seed(0)))
+        l_env, l_task, shared, _ = tr.minibatch_losses(mb, 0.2, stats)
+        params = list(tr.policy.picnn.parameters())
+        grads = torch.autograd.grad(l_env, params, allow_unused=True, retain_graph=True)
+        norm = sum(float(g.abs().sum()) for g in grads if g is not None)
+        if weight > 0 and ablation != "eto":
+            assert norm > 1e-8, ablation
+        else:
+            assert norm == 0.0, (ablation, weight)
+        # the prediction loss trains the PICNN in every variant
+        pg = torch.autograd.grad(shared, params, allow_unused=True)
+        assert sum(float(g.abs().sum()) for g in pg if g is not None) > 0
