@@ -207,13 +207,19 @@ def aggregate_seeds(per_seed: Sequence[dict[str, dict[str, float]]]) -> dict[str
 def save_episode_render(
     policy: NavPolicy, make_render_env: Callable[[], gym.Env], path: Path, seed: int
 ) -> Path:
-    """Write a PNG strip of one evaluation episode (egocentric RGB, depth, top-down view)."""
+    """Write a PNG strip of one evaluation episode (egocentric RGB, depth, top-down view; for
+    NeuRO with the planner's belief heatmap under each frame)."""
     from tbro_domains.navigation.env.visualize import save_episode_strip
 
     env = make_render_env()
     try:
-        actor = (make_neuro_actor(policy, env, seed) if isinstance(policy, NeuroPolicy)
-                 else PolicyActor(policy, seed=seed))
-        return save_episode_strip(env, path, policy=actor, seed=seed, max_frames=24, every=2)
+        if isinstance(policy, NeuroPolicy):  # + the planner's belief heatmap under each frame
+            from tbro_domains.navigation.agents.neuro_render import save_neuro_episode_strip
+
+            actor = make_neuro_actor(policy, env, seed)
+            return save_neuro_episode_strip(env, actor, path, seed=seed, max_frames=24, every=2)
+        return save_episode_strip(
+            env, path, policy=PolicyActor(policy, seed=seed), seed=seed, max_frames=24, every=2
+        )
     finally:
         env.close()

@@ -141,16 +141,18 @@ class NeuroActing:
         value = torch.zeros(N)
         ok = torch.zeros(N, dtype=torch.bool)
         informative = torch.zeros(N)
+        beliefs = torch.full((N, self.n_slots, pol.n_cells), float("nan"))
         if bool(planned.any()):
             idx = torch.nonzero(planned).squeeze(1)
             tp: TaskPlan = plan_steps(pol, self.planner, h_new[idx], cats[idx], blocked[idx],
                                       pi_net[idx], q)
             pi_task[idx], value[idx], ok[idx] = tp.pi_task, tp.value, tp.ok
             informative[idx] = tp.informative
+            beliefs[idx] = tp.beliefs.float()
         probs = mixture(pi_net, pi_task, nc.task_weight, planned)
         return {"logits": logits, "values": values, "h": h_new, "pi_task": pi_task,
                 "probs": probs, "planned": planned, "value": value, "ok": ok, "cats": cats,
-                "informative": informative,
+                "informative": informative, "beliefs": beliefs,
                 "blocked": blocked, "task_values": pol.task_critic(h_new).squeeze(-1)}
 
 
@@ -495,11 +497,15 @@ class NeuroActor:
         self.h = policy.initial_state(1)
         self.masks = torch.zeros(1)
         self.steps = np.zeros(1, dtype=np.int64)
+        #: nature's worst-case location distributions (n_slots, V) of the last decision (NaN
+        #: where it did not plan): the belief heatmap
+        self.last_beliefs = np.full((n_slots, policy.n_cells), np.nan)
 
     @torch.no_grad()
     def __call__(self, obs: dict[str, Any]) -> int:
         o = obs_to_tensors({k: np.asarray(obs[k])[None] for k in self.policy.obs_keys})
         out = self.acting.step(o, self.h, self.masks, self.steps, float(self.policy.q))
+        self.last_beliefs = out["beliefs"][0].numpy()
         self.h, self.masks = out["h"], torch.ones(1)
         self.steps += 1
         return int(_sample(out["probs"], self.generator, self.deterministic)[0])

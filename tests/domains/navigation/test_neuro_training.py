@@ -7,6 +7,7 @@ from __future__ import annotations
 import io
 import math
 
+import numpy as np
 import pytest
 import torch
 
@@ -175,3 +176,19 @@ def test_the_ppo_surrogate_reaches_the_picnn_only_through_the_planner(ablation):
         # the prediction loss trains the PICNN in every variant
         pg = torch.autograd.grad(shared, params, allow_unused=True)
         assert sum(float(g.abs().sum()) for g in pg if g is not None) > 0
+
+
+def test_belief_heatmap_shows_the_distribution():
+    from tbro_domains.navigation.agents.neuro_render import belief_heatmap
+
+    b = np.zeros(10)
+    b[1], b[9] = 0.75, 0.25  # the cell ahead, and the outside cell
+    img = belief_heatmap(b, 3, 48)
+    side = 16
+    ahead = img[0:side, side : 2 * side].reshape(-1, 3)
+    assert (ahead == [255, 64, 64]).all()  # red by its mass: 255 * (1 - 0.75)
+    assert (img[0:side, 0:side] == 255).all()  # no mass: white
+    assert (img[side * 3 + 2 :, :, 1] == 191).all()  # the outside bar, 0.25
+    assert (belief_heatmap(np.full(10, np.nan), 3, 48) == 160).all()  # not planned: grey
+    with pytest.raises(ValueError, match="belief must have shape"):
+        belief_heatmap(np.zeros(9), 3, 48)
