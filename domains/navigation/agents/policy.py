@@ -16,6 +16,8 @@ import torch
 from gymnasium import spaces
 from torch import Tensor, nn
 
+from tbro_domains.navigation.agents.gru import masked_gru
+
 #: agent name -> (the env's ``agent`` argument, uses a map input, has auxiliary heads)
 AGENTS: dict[str, tuple[str, bool, bool]] = {
     "nomap": ("nomap", False, False),
@@ -195,8 +197,12 @@ class NavPolicy(nn.Module):
         return torch.cat(parts, dim=-1)
 
     def _gru_seq(self, x: Tensor, h0: Tensor, masks: Tensor) -> tuple[Tensor, Tensor]:
-        """Run the GRU over (T, B, D) with resets where ``masks`` is 0; segments between resets
-        go through cuDNN-style ``nn.GRU`` calls instead of a per-step Python loop."""
+        """Run the GRU over (T, B, D) with resets where ``masks`` is 0. With gradients (the PPO
+        update) on CPU: :func:`masked_gru`, the same function with a cheaper backward; else the
+        segments between resets go through ``nn.GRU`` calls (cuDNN on a GPU)."""
+        if torch.is_grad_enabled() and x.device.type == "cpu" and x.shape[0] > 1:
+            out = masked_gru(self.gru, x, h0, masks)
+            return out, out[-1]
         T = x.shape[0]
         has_zero = (masks[1:] == 0).any(dim=-1).nonzero().squeeze(-1) + 1
         bounds = [0] + has_zero.tolist() + [T]
