@@ -6,9 +6,12 @@ epochs) are *interleaved* round-robin across the setups, so a load change on the
 hits all of them alike, and each setup's ratio to ``before`` is measured in the same run.
 
 - ``before``: the first baselines' setup: 8 envs x 128 steps, 4 epochs x 2 minibatches,
-  encoders with strides (2, 2, 1) / (1, 2, 2) in NCHW, envs with ``privileged`` infos, 1 thread;
+  encoders with strides (2, 2, 1) / (1, 2, 2) in NCHW, autograd through ``nn.GRU``, envs with
+  ``privileged`` infos, 1 thread;
 - ``+env``: envs without ``privileged`` infos for the agents that never read them (all but
   +aux; the vector env no longer copies observations in every setup);
+- ``+gru``: the update's GRU through ``agents.gru.masked_gru`` (the same function as
+  ``nn.GRU`` with a TorchScript backward, about half its time);
 - ``+encoders``: strides (2, 2) for both encoders (about half the conv FLOPs per frame) and
   channels-last conv weights;
 - ``+epochs``: and MultiON's 2 epochs x 4 minibatches (same 8 gradient steps, half the passes);
@@ -40,11 +43,13 @@ from tbro_domains.navigation.train import build_policy, make_env_factory
 RESULTS = Path(__file__).resolve().parent / "results"
 
 OLD_PPO = {"num_envs": 8, "rollout_len": 128, "epochs": 4, "num_minibatches": 2}
-OLD_ENC = {"visual_strides": (2, 2, 1), "map_strides": (1, 2, 2), "channels_last": False}
+OLD_ENC = {"visual_strides": (2, 2, 1), "map_strides": (1, 2, 2), "channels_last": False,
+           "scripted_gru": False}
 #: setup -> (PPOConfig overrides, PolicyConfig overrides, env overrides)
 SETUPS: dict[str, tuple[dict[str, Any], dict[str, Any], dict[str, Any]]] = {
     "before": (OLD_PPO, OLD_ENC, {"privileged_info": True}),
     "+env": (OLD_PPO, OLD_ENC, {}),
+    "+gru": (OLD_PPO, {**OLD_ENC, "scripted_gru": True}, {}),
     "+encoders": (OLD_PPO, {}, {}),
     "+epochs": ({"num_envs": 8, "rollout_len": 128}, {}, {}),
     "after": ({}, {}, {}),

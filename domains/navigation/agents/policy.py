@@ -47,7 +47,9 @@ class PolicyConfig:
     both is the cheap encoder of ``benchmarks/nav_ppo_speed.py``; the first navigation
     baselines used (2, 2, 1) and (1, 2, 2), about twice the encoder time per frame (those
     runs' folders are evaluated with them, see ``evaluate.run_config``). ``channels_last``
-    stores the conv weights channels-last (same function, faster oneDNN kernels on CPU).
+    stores the conv weights channels-last (same function, faster oneDNN kernels on CPU);
+    ``scripted_gru`` runs the update's GRU through :func:`~.gru.masked_gru` (same function as
+    ``nn.GRU``, half the backward time on CPU; False: autograd through ``nn.GRU``).
     """
 
     hidden: int = 128
@@ -60,6 +62,7 @@ class PolicyConfig:
     visual_strides: tuple[int, ...] = (2, 2)
     map_strides: tuple[int, ...] = (2, 2)
     channels_last: bool = True
+    scripted_gru: bool = True
 
     def __post_init__(self) -> None:
         for key in ("hidden", "visual_dim", "map_dim", "goal_dim", "action_dim", "distance_bins"):
@@ -200,7 +203,8 @@ class NavPolicy(nn.Module):
         """Run the GRU over (T, B, D) with resets where ``masks`` is 0. With gradients (the PPO
         update) on CPU: :func:`masked_gru`, the same function with a cheaper backward; else the
         segments between resets go through ``nn.GRU`` calls (cuDNN on a GPU)."""
-        if torch.is_grad_enabled() and x.device.type == "cpu" and x.shape[0] > 1:
+        if (self.cfg.scripted_gru and torch.is_grad_enabled() and x.device.type == "cpu"
+                and x.shape[0] > 1):
             out = masked_gru(self.gru, x, h0, masks)
             return out, out[-1]
         T = x.shape[0]
