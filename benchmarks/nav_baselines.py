@@ -101,6 +101,7 @@ def setting(args: argparse.Namespace) -> dict[str, Any]:
         "n_train_layouts": args.n_train_layouts, "layout_family": args.layout_family,
         "lr": args.lr, "crop_size": args.crop_size, "hidden": args.hidden,
         "ppo": {"num_envs": args.num_envs, "rollout_len": args.rollout_len},
+        **({"device": args.device} if args.device != "cpu" else {}),
     }
 
 
@@ -143,7 +144,7 @@ def run_cell(
         t0 = time.perf_counter()
         policy, curve = train_seed(agent, make_train, pol_cfg, ppo,
                                    n_updates * ppo.frames_per_update, seed, run_dir=run_dir,
-                                   meta=cfg)
+                                   meta=cfg, device=args.device)
         train_s = time.perf_counter() - t0
         atomic_torch_save(policy.state_dict(), run_dir / f"policy_{frames}.pt")
         t1 = time.perf_counter()
@@ -306,6 +307,7 @@ def main() -> None:
     p.add_argument("--rollout-len", type=int, default=PPOConfig.rollout_len)
     p.add_argument("--eval-episodes", type=int, default=500)
     p.add_argument("--plateau-window", type=int, default=100_000)
+    p.add_argument("--device", default="cpu", help="policy device: cpu, cuda, cuda:N or auto")
     p.add_argument("--out", type=Path, default=RESULTS / "nav_baselines.csv")
     p.add_argument("--table-only", action="store_true", help="rewrite the .md table and plot")
     args = p.parse_args()

@@ -64,7 +64,8 @@ class Timed:
         ppo_kw, pol_kw, env_kw = SETUPS[setup]
         make = make_env_factory(agent, args.task, m=2, k=8, split="train", max_steps=250,
                                 crop_size=15, env_kwargs=env_kw)
-        self.policy = build_policy(agent, make, PolicyConfig(hidden=args.hidden, **pol_kw), 0)
+        self.policy = build_policy(agent, make, PolicyConfig(hidden=args.hidden, **pol_kw), 0,
+                                   args.device)
         self.ppo = PPOConfig(**ppo_kw)
         self.tr = PPOTrainer(make, self.policy, self.ppo, seed=0,
                              total_updates=args.updates + 1)
@@ -120,6 +121,7 @@ def main() -> None:
     p.add_argument("--task", default="smon")
     p.add_argument("--updates", type=int, default=4, help="timed updates per setup")
     p.add_argument("--hidden", type=int, default=128)
+    p.add_argument("--device", default="cpu", help="policy device: cpu, cuda, cuda:N or auto")
     p.add_argument("--out", type=Path, default=RESULTS / "nav_ppo_speed.json")
     args = p.parse_args()
     torch.set_num_threads(1)

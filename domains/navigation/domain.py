@@ -34,6 +34,7 @@ from tbro_domains.navigation.train import (
     evaluate_splits,
     load_checkpoint,
     make_env_factory,
+    resolve_device,
     save_episode_render,
     total_updates_for,
     train_seed,
@@ -77,6 +78,9 @@ class NavigationConfig:
     """Strides of the RGB-D encoder's 3x3 convs (the first baselines: (2, 2, 1))."""
     map_strides: tuple[int, ...] = (2, 2)
     """Strides of the map encoder's 3x3 convs (the first baselines: (1, 2, 2))."""
+    device: str = "cpu"
+    """Torch device of the policy: "cpu", "cuda", "cuda:N" or "auto" (CUDA when available);
+    the envs and the rollout storage stay on the CPU."""
     threads: int = 1
     """Torch threads of the PPO update (2 uses both cores of an idle 2-core machine;
     collection always runs on one thread, where more only contend)."""
@@ -141,6 +145,8 @@ class NavigationConfig:
             raise ValueError(f"config key 'lr' must be in (0, 1), got {self.lr!r}")
         if self.crop_size < 3 or self.crop_size % 2 == 0:
             raise ValueError(f"config key 'crop_size' must be odd and >= 3, got {self.crop_size!r}")
+        if not isinstance(self.device, str) or not self.device:
+            raise ValueError(f"config key 'device' must be a device string, got {self.device!r}")
         if self.layout_family not in ("house", "rooms"):
             raise ValueError(
                 f"config key 'layout_family' must be 'house' or 'rooms', got {self.layout_family!r}"
@@ -226,6 +232,7 @@ class NavigationDomain(tbro.Domain):
         common = dict(
             m=cfg.m, k=cfg.k, max_steps=cfg.max_steps, crop_size=cfg.crop_size, env_kwargs=env_kw
         )
+        resolve_device(cfg.device)  # fail fast: "cuda" without a GPU names the key
         make_train = make_env_factory(cfg.agent, cfg.task, split="train", **common)
         factories = {
             s: make_env_factory(cfg.agent, cfg.task, split=s, **common) for s in cfg.eval_splits
@@ -326,6 +333,7 @@ class NavigationDomain(tbro.Domain):
             run_dir=sd,
             meta=meta,
             on_update=on_update,
+            device=cfg.device,
         )
         atomic_torch_save(policy.state_dict(), sd / "policy.pt")
         ep_rows, summary = evaluate_splits(

@@ -70,7 +70,7 @@ def evaluate_run(
         weights = run_dir / f"seed_{seed}" / "policy.pt"
         if not weights.exists():
             raise FileNotFoundError(f"{weights} not found: seed {seed} has not finished training")
-        policy = build_policy(cfg.agent, factories[splits[0]], cfg.policy(), seed)
+        policy = build_policy(cfg.agent, factories[splits[0]], cfg.policy(), seed, cfg.device)
         policy.load_state_dict(torch.load(weights, map_location="cpu", weights_only=True))
         policy.eval()
         _, summary = evaluate_splits(

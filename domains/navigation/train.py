@@ -68,14 +68,31 @@ def make_env_factory(
     return make
 
 
+def resolve_device(device: str) -> torch.device:
+    """``"auto"`` -> CUDA when available, else the CPU; any other torch device string as is
+    (``"cuda"`` without a GPU raises, naming the argument)."""
+    if device == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    try:
+        dev = torch.device(device)
+    except (RuntimeError, TypeError) as exc:
+        raise ValueError(f"device must be 'cpu', 'cuda', 'cuda:N' or 'auto', got {device!r}") from exc
+    if dev.type == "cuda" and not torch.cuda.is_available():
+        raise ValueError(f"device {device!r} requested but torch sees no CUDA GPU")
+    return dev
+
+
 def build_policy(
-    agent: str, make_env: Callable[[], gym.Env], policy_cfg: PolicyConfig, seed: int
+    agent: str, make_env: Callable[[], gym.Env], policy_cfg: PolicyConfig, seed: int,
+    device: str = "cpu",
 ) -> NavPolicy:
-    """A freshly initialised policy; the init depends only on ``seed``."""
+    """A freshly initialised policy on ``device``; the init depends only on ``seed`` (it is
+    drawn on the CPU, then moved)."""
     env = make_env()
     try:
         torch.manual_seed(int(seed))
-        return NavPolicy(env.observation_space, int(env.action_space.n), agent, policy_cfg)
+        policy = NavPolicy(env.observation_space, int(env.action_space.n), agent, policy_cfg)
+        return policy.to(resolve_device(device))
     finally:
         env.close()
 
@@ -104,6 +121,7 @@ def train_seed(
     run_dir: Path | None = None,
     meta: dict[str, Any] | None = None,
     on_update: Callable[[dict[str, float]], None] | None = None,
+    device: str = "cpu",
 ) -> tuple[NavPolicy, list[dict[str, float]]]:
     """Train one agent; with ``run_dir``, checkpoint atomically at every chunk boundary and
     resume from ``run_dir/checkpoint.pt`` (identical result to an uninterrupted run).
@@ -113,7 +131,7 @@ def train_seed(
     """
     from tbro.io import atomic_torch_save, atomic_write_csv
 
-    policy = build_policy(agent, make_env, policy_cfg, seed)
+    policy = build_policy(agent, make_env, policy_cfg, seed, device)
     n_updates = total_updates_for(total_frames, ppo)
     trainer = PPOTrainer(make_env, policy, ppo, seed=seed, total_updates=n_updates)
     meta = dict(meta or {})

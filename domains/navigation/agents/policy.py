@@ -116,7 +116,9 @@ class NavPolicy(nn.Module):
 
     ``forward_seq`` processes (T, B) sequences with episode-start masks: the hidden state is
     multiplied by ``masks[t]`` before step t, so a 0 mask restarts the memory exactly at an episode
-    boundary. ``act`` is the T = 1 case used while collecting rollouts.
+    boundary. ``step`` is the T = 1 case used while collecting rollouts. Inputs may live on the
+    CPU: they are moved to the policy's device (``policy.to("cuda")`` runs it on a GPU), and the
+    outputs stay there.
     """
 
     def __init__(
@@ -184,9 +186,14 @@ class NavPolicy(nn.Module):
     def hidden_size(self) -> int:
         return self.cfg.hidden
 
+    @property
+    def device(self) -> torch.device:
+        """Where the parameters live; ``forward_seq`` moves its inputs there."""
+        return self.actor.weight.device
+
     def initial_state(self, batch: int) -> Tensor:
-        """Zero GRU state (B, hidden)."""
-        return torch.zeros(batch, self.cfg.hidden)
+        """Zero GRU state (B, hidden) on the policy's device."""
+        return torch.zeros(batch, self.cfg.hidden, device=self.device)
 
     def encode(self, obs: dict[str, Tensor]) -> Tensor:
         """Per-step features (N, in_dim) from a flat batch of observations."""
@@ -224,7 +231,9 @@ class NavPolicy(nn.Module):
         """Sequences: obs values (T, B, ...), h0 (B, H), masks (T, B) ->
         logits (T, B, A), values (T, B), features (T, B, H), final hidden (B, H)."""
         T, B = masks.shape
-        flat = {k: v.reshape(T * B, *v.shape[2:]) for k, v in obs.items()}
+        dev = self.device
+        masks, h0 = masks.to(dev), h0.to(dev)
+        flat = {k: v.reshape(T * B, *v.shape[2:]).to(dev) for k, v in obs.items()}
         x = self.encode(flat).view(T, B, -1)
         feats, h_last = self._gru_seq(x, h0, masks)
         return self.actor(feats), self.critic(feats).squeeze(-1), feats, h_last

@@ -180,11 +180,20 @@ def finished_episode_metrics(infos: dict[str, Any], i: int) -> dict[str, float]:
 
 
 def sample_actions(logits: Tensor, generator: torch.Generator, deterministic: bool) -> Tensor:
-    """Categorical sample (or argmax) with an explicit generator, so runs are reproducible."""
+    """Categorical sample (or argmax) with an explicit generator, so runs are reproducible; the
+    actions are returned on the CPU, for the envs."""
     if deterministic:
-        return logits.argmax(dim=-1)
-    probs = torch.softmax(logits, dim=-1)
+        return logits.argmax(dim=-1).cpu()
+    probs = torch.softmax(logits, dim=-1).cpu()  # the generator is a CPU one (any device)
     return torch.multinomial(probs, 1, generator=generator).squeeze(-1)
+
+
+def _to_device(mb: dict[str, Any], device: torch.device) -> dict[str, Any]:
+    """A minibatch (nested dict of tensors) on ``device``; a no-op on the CPU."""
+    if device.type == "cpu":
+        return mb
+    return {k: _to_device(v, device) if isinstance(v, dict) else v.to(device)
+            for k, v in mb.items()}
 
 
 def chunk_seed(seed: int, chunk: int) -> int:
@@ -286,8 +295,9 @@ class PPOTrainer:
             )
             actions = sample_actions(logits, self.generator, deterministic=False)
             st.actions[t] = actions
-            st.logprobs[t] = torch.log_softmax(logits, -1).gather(-1, actions[:, None])[:, 0]
-            st.values[t] = values
+            logp = torch.log_softmax(logits, -1).gather(-1, actions[:, None].to(logits.device))
+            st.logprobs[t] = logp[:, 0].cpu()
+            st.values[t] = values.cpu()
             obs, rew, term, trunc, infos = self.envs.step(actions.numpy())
             rewards = torch.as_tensor(np.asarray(rew, dtype=np.float32))
             done = np.logical_or(term, trunc)
@@ -300,7 +310,7 @@ class PPOTrainer:
                     {k: np.stack([infos["final_obs"][i][k] for i in boot]) for k in pol.obs_keys}
                 )
                 _, v_final, _ = pol.step(fobs, h_new[boot], torch.ones(len(boot)))
-                rewards[boot] += cfg.gamma * v_final
+                rewards[boot] += cfg.gamma * v_final.cpu()
             st.rewards[t] = rewards
             st.dones[t] = torch.as_tensor(done, dtype=torch.float32)
             for i in np.nonzero(done)[0]:
@@ -343,6 +353,7 @@ class PPOTrainer:
         ``clip`` (the current, possibly decayed policy clip) only clips the probability ratio; the
         value loss is plain MSE, or clipped at the fixed ``cfg.value_clip`` (in return units)."""
         cfg, pol = self.cfg, self.policy
+        mb = _to_device(mb, pol.device)
         logits, values, feats, _ = pol.forward_seq(mb["obs"], mb["h0"], mb["masks"])
         logp_all = torch.log_softmax(logits, -1)
         logp = logp_all.gather(-1, mb["actions"][..., None])[..., 0]

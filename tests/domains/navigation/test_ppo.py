@@ -405,3 +405,24 @@ def test_update_threads_apply_to_the_update_only() -> None:
     assert torch.get_num_threads() == before
     with pytest.raises(ValueError, match="update_threads"):
         PPOConfig(update_threads=0)
+
+
+def test_device_plumbing_without_a_gpu() -> None:
+    # No GPU here: the device path is checked as far as the CPU allows. Minibatches (nested
+    # dicts) move to the policy's device, the GRU state is created there, and a "cuda" request
+    # without a GPU is a clear error naming the argument.
+    from tbro_domains.navigation.agents.ppo import _to_device
+    from tbro_domains.navigation.train import resolve_device
+
+    mb = {"obs": {"rgbd": torch.zeros(2, 3)}, "actions": torch.zeros(2, dtype=torch.long)}
+    moved = _to_device(mb, torch.device("meta"))
+    assert moved["obs"]["rgbd"].device.type == "meta" and moved["actions"].device.type == "meta"
+    assert _to_device(mb, torch.device("cpu")) is mb
+    pol = make_policy().to("meta")
+    assert pol.device.type == "meta" and pol.initial_state(3).device.type == "meta"
+    assert resolve_device("auto").type == ("cuda" if torch.cuda.is_available() else "cpu")
+    with pytest.raises(ValueError, match="device"):
+        resolve_device("gpu0")
+    if not torch.cuda.is_available():
+        with pytest.raises(ValueError, match="no CUDA GPU"):
+            resolve_device("cuda")
