@@ -11,8 +11,10 @@ mapped back to $/MWh exactly (``storage.robust``) before the robust problem is s
 
 Metrics per cell: test task loss (realised cost under the true prices, $ per day; negative is
 profit), conformal test coverage, MSE (standardised units) and, as ``extra_*`` columns: the
-perfect-foresight optimum on the same days, the price-unit forecast RMSE, and for PICNN sets how
-often each guard fired (non-emptiness q-lift; worst case on the price bounds).
+perfect-foresight optimum on the same days, the price-unit forecast RMSE, for PICNN sets how
+often each guard fired (non-emptiness q-lift; worst case on the price bounds) and the share of the
+ε-term in the score, and the validation task loss, coverage and q of the cell's model
+(``StorageDomain.validation_metrics``: what model selection may look at, never the test split).
 """
 
 from __future__ import annotations
@@ -200,13 +202,35 @@ class StorageDomain(tbro.SupervisedDomain):
         return self._pf[key]
 
     @torch.no_grad()
+    def validation_metrics(self, set_kind: str, model: tbro.SetPredictor,
+                           splits: tbro.DataSplits, alpha: float,
+                           task: tbro.RobustTask) -> dict[str, float]:
+        """What model selection may look at: figures on the validation and calibration splits
+        only (the test split is never read).
+
+        ``val_task_loss`` / ``val_coverage`` / ``val_q``: realised cost ($/day), coverage and
+        threshold of the robust decisions over ``model``'s set calibrated by split conformal on
+        ``splits.cal`` at level ``alpha``, on ``splits.val`` — the figure E2E early-stops and
+        selects its candidates on (for ``eto_online`` / ``nominal`` / ``oracle`` rows it is that
+        of the cell's ETO model's split-conformal set, not of the cell's decision).
+        ``picnn_eps_ratio`` (PICNN): median on calibration days of ``ε‖y − μ − y_ref‖₁`` over
+        ``|g − ε-term|``, the learned part of the score (below 1: the learned part dominates;
+        above 1: the set is mostly the ε-ball).
+        """
+        m = tbro.evaluate(model, task, splits, alpha, split="val")
+        out = {"val_task_loss": m["task_loss"], "val_coverage": m["coverage"], "val_q": m["q"]}
+        if set_kind == "picnn":
+            out["picnn_eps_ratio"] = model.eps_ratio(*splits.cal)
+        return out
+
+    @torch.no_grad()
     def extra_metrics(self, set_kind: str, model: tbro.SetPredictor, splits: tbro.DataSplits,
                       alpha: float, task: tbro.RobustTask) -> dict[str, float]:
-        """Perfect foresight, price RMSE and (PICNN) guard statistics on the test split.
+        """Perfect foresight, price RMSE and (PICNN) guard statistics on the test split, plus
+        the validation figures of :meth:`validation_metrics` as ``extra_val_*`` and
+        ``extra_picnn_eps_ratio``.
 
         ``extra_q_guard_frac``: share of test days whose q was lifted to min g + δ (empty set).
-        ``extra_picnn_eps_ratio``: median on calibration days of the ε-term of the PICNN score over
-        its learned part (above 1: the set is mostly the ε-ball).
         ``extra_bound_hit_frac``: share of ``bound_check_days`` evenly spaced test days on which
         the worst-case price of a traded hour lies on the price bounds, i.e. the set was clipped
         by ``[price_lower, price_upper]`` where it mattered.
@@ -219,9 +243,10 @@ class StorageDomain(tbro.SupervisedDomain):
             "extra_q_guard_frac": 0.0,
             "extra_bound_hit_frac": 0.0,
         }
+        out.update({f"extra_{k}": v for k, v in
+                    self.validation_metrics(set_kind, model, splits, alpha, task).items()})
         if set_kind != "picnn":
             return out
-        out["extra_picnn_eps_ratio"] = model.eps_ratio(*splits.cal)
         cal = tbro.ConformalCalibrator(alpha)
         q = cal.calibrate(model.score(*splits.cal))
         if not math.isfinite(q):

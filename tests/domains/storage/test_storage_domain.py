@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from pathlib import Path
 
@@ -89,6 +90,14 @@ def test_quick_preset_end_to_end(tmp_path: Path) -> None:
     assert (res["extra_perfect_foresight"] < 0).all()
     assert res["extra_bound_hit_frac"].between(0, 1).all()
     assert (res.loc[res["set"] == "box", "extra_bound_hit_frac"] == 0).all()
+    # validation figures on every row; the E2E row's is the figure its trainer kept the model on
+    assert np.isfinite(res["extra_val_task_loss"]).all()
+    assert res["extra_val_coverage"].between(0, 1).all()
+    assert res["extra_picnn_eps_ratio"].notna().eq(res["set"] == "picnn").all()
+    for kind in ("box", "picnn"):
+        hist = pd.read_csv(tmp_path / "models" / f"e2e_{kind}_a0.1_seed0_history.csv")
+        e2e = res[(res["method"] == "e2e") & (res["set"] == kind)]
+        assert e2e["extra_val_task_loss"].iloc[0] == pytest.approx(hist["val"].min(), rel=1e-9)
     for name in ("summary.md", "storage_summary.md", "storage_summary.csv",
                  "task_loss_vs_alpha.png"):
         assert (tmp_path / name).stat().st_size > 0
@@ -138,3 +147,29 @@ def test_quantile_band_box_runs_at_two_levels_from_one_eto_model(tmp_path: Path)
     assert eto.loc[0.05, "coverage"] >= eto.loc[0.2, "coverage"]
     nominal = res[res["method"] == "nominal"]
     assert nominal["task_loss"].nunique() == 1  # the point forecast (median) is level-free
+
+
+@needs_data
+def test_validation_metrics_read_only_validation_and_calibration_days() -> None:
+    """``validation_metrics``: the robust decisions' task loss and coverage on ``splits.val``
+    over the set calibrated on ``splits.cal`` and the PICNN's ε ratio on ``splits.cal``; the test
+    split does not enter (replacing it changes nothing)."""
+    torch.set_num_threads(1)
+    dom = StorageDomain.from_preset("quick", {**SMALL, "picnn_hidden": 8, "picnn_eps": 0.01})
+    splits = dom.data(0)
+    torch.manual_seed(0)
+    model = dom.make_predictor("picnn", splits)
+    tbro.ETOTrainer(dom.train_config("eto", 0, 0.1), progress=False).fit(model, splits,
+                                                                         stop_after=2)
+    task = dom.task(splits)
+    vm = dom.validation_metrics("picnn", model, splits, 0.1, task)
+    assert set(vm) == {"val_task_loss", "val_coverage", "val_q", "picnn_eps_ratio"}
+    ref = tbro.evaluate(model, task, splits, 0.1, split="val")
+    assert vm["val_task_loss"] == ref["task_loss"] and vm["val_coverage"] == ref["coverage"]
+    assert vm["val_q"] == ref["q"] and math.isfinite(vm["val_task_loss"])
+    assert vm["picnn_eps_ratio"] == model.eps_ratio(*splits.cal) > 0
+    other = dataclasses.replace(splits, test=(splits.test[0][:5] * 0.5, splits.test[1][:5] + 3))
+    assert dom.validation_metrics("picnn", model, other, 0.1, task) == vm
+    box = dom.validation_metrics("box", dom.make_predictor("box", splits), splits, 0.1,
+                                 dom.task(splits))
+    assert set(box) == {"val_task_loss", "val_coverage", "val_q"}
