@@ -6,9 +6,12 @@ epochs) are *interleaved* round-robin across the setups, so a load change on the
 hits all of them alike, and each setup's ratio to ``before`` is measured in the same run.
 
 - ``before``: the first baselines' setup: 8 envs x 128 steps, 4 epochs x 2 minibatches,
-  encoders with strides (2, 2, 1) / (1, 2, 2) in NCHW, envs with ``privileged`` infos, 1 thread;
+  encoders with strides (2, 2, 1) / (1, 2, 2) in NCHW, autograd through ``nn.GRU``, envs with
+  ``privileged`` infos, 1 thread;
 - ``+env``: envs without ``privileged`` infos for the agents that never read them (all but
   +aux; the vector env no longer copies observations in every setup);
+- ``+gru``: the update's GRU through ``agents.gru.masked_gru`` (the same function as
+  ``nn.GRU`` with a TorchScript backward, about half its time);
 - ``+encoders``: strides (2, 2) for both encoders (about half the conv FLOPs per frame) and
   channels-last conv weights;
 - ``+epochs``: and MultiON's 2 epochs x 4 minibatches (same 8 gradient steps, half the passes);
@@ -40,11 +43,13 @@ from tbro_domains.navigation.train import build_policy, make_env_factory
 RESULTS = Path(__file__).resolve().parent / "results"
 
 OLD_PPO = {"num_envs": 8, "rollout_len": 128, "epochs": 4, "num_minibatches": 2}
-OLD_ENC = {"visual_strides": (2, 2, 1), "map_strides": (1, 2, 2), "channels_last": False}
+OLD_ENC = {"visual_strides": (2, 2, 1), "map_strides": (1, 2, 2), "channels_last": False,
+           "scripted_gru": False}
 #: setup -> (PPOConfig overrides, PolicyConfig overrides, env overrides)
 SETUPS: dict[str, tuple[dict[str, Any], dict[str, Any], dict[str, Any]]] = {
     "before": (OLD_PPO, OLD_ENC, {"privileged_info": True}),
     "+env": (OLD_PPO, OLD_ENC, {}),
+    "+gru": (OLD_PPO, {**OLD_ENC, "scripted_gru": True}, {}),
     "+encoders": (OLD_PPO, {}, {}),
     "+epochs": ({"num_envs": 8, "rollout_len": 128}, {}, {}),
     "after": ({}, {}, {}),
@@ -59,7 +64,8 @@ class Timed:
         ppo_kw, pol_kw, env_kw = SETUPS[setup]
         make = make_env_factory(agent, args.task, m=2, k=8, split="train", max_steps=250,
                                 crop_size=15, env_kwargs=env_kw)
-        self.policy = build_policy(agent, make, PolicyConfig(hidden=args.hidden, **pol_kw), 0)
+        self.policy = build_policy(agent, make, PolicyConfig(hidden=args.hidden, **pol_kw), 0,
+                                   args.device)
         self.ppo = PPOConfig(**ppo_kw)
         self.tr = PPOTrainer(make, self.policy, self.ppo, seed=0,
                              total_updates=args.updates + 1)
@@ -115,6 +121,7 @@ def main() -> None:
     p.add_argument("--task", default="smon")
     p.add_argument("--updates", type=int, default=4, help="timed updates per setup")
     p.add_argument("--hidden", type=int, default=128)
+    p.add_argument("--device", default="cpu", help="policy device: cpu, cuda, cuda:N or auto")
     p.add_argument("--out", type=Path, default=RESULTS / "nav_ppo_speed.json")
     args = p.parse_args()
     torch.set_num_threads(1)

@@ -72,7 +72,8 @@ def evaluate_run(
         if not weights.exists():
             raise FileNotFoundError(f"{weights} not found: seed {seed} has not finished training")
         neuro = cfg.neuro() if cfg.agent == NEURO_AGENT else None
-        policy = build_policy(cfg.agent, factories[splits[0]], cfg.policy(), seed, neuro)
+        policy = build_policy(cfg.agent, factories[splits[0]], cfg.policy(), seed, cfg.device,
+                              neuro=neuro)
         policy.load_state_dict(torch.load(weights, map_location="cpu", weights_only=True))
         policy.eval()
         _, summary = evaluate_splits(

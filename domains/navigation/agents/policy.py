@@ -16,6 +16,8 @@ import torch
 from gymnasium import spaces
 from torch import Tensor, nn
 
+from tbro_domains.navigation.agents.gru import masked_gru
+
 #: agent name -> (the env's ``agent`` argument, uses a map input, has auxiliary heads)
 AGENTS: dict[str, tuple[str, bool, bool]] = {
     "nomap": ("nomap", False, False),
@@ -45,7 +47,9 @@ class PolicyConfig:
     both is the cheap encoder of ``benchmarks/nav_ppo_speed.py``; the first navigation
     baselines used (2, 2, 1) and (1, 2, 2), about twice the encoder time per frame (those
     runs' folders are evaluated with them, see ``evaluate.run_config``). ``channels_last``
-    stores the conv weights channels-last (same function, faster oneDNN kernels on CPU).
+    stores the conv weights channels-last (same function, faster oneDNN kernels on CPU);
+    ``scripted_gru`` runs the update's GRU through :func:`~.gru.masked_gru` (same function as
+    ``nn.GRU``, half the backward time on CPU; False: autograd through ``nn.GRU``).
     """
 
     hidden: int = 128
@@ -58,6 +62,7 @@ class PolicyConfig:
     visual_strides: tuple[int, ...] = (2, 2)
     map_strides: tuple[int, ...] = (2, 2)
     channels_last: bool = True
+    scripted_gru: bool = True
 
     def __post_init__(self) -> None:
         for key in ("hidden", "visual_dim", "map_dim", "goal_dim", "action_dim", "distance_bins"):
@@ -111,7 +116,9 @@ class NavPolicy(nn.Module):
 
     ``forward_seq`` processes (T, B) sequences with episode-start masks: the hidden state is
     multiplied by ``masks[t]`` before step t, so a 0 mask restarts the memory exactly at an episode
-    boundary. ``act`` is the T = 1 case used while collecting rollouts.
+    boundary. ``step`` is the T = 1 case used while collecting rollouts. Inputs may live on the
+    CPU: they are moved to the policy's device (``policy.to("cuda")`` runs it on a GPU), and the
+    outputs stay there.
     """
 
     def __init__(
@@ -179,9 +186,14 @@ class NavPolicy(nn.Module):
     def hidden_size(self) -> int:
         return self.cfg.hidden
 
+    @property
+    def device(self) -> torch.device:
+        """Where the parameters live; ``forward_seq`` moves its inputs there."""
+        return self.actor.weight.device
+
     def initial_state(self, batch: int) -> Tensor:
-        """Zero GRU state (B, hidden)."""
-        return torch.zeros(batch, self.cfg.hidden)
+        """Zero GRU state (B, hidden) on the policy's device."""
+        return torch.zeros(batch, self.cfg.hidden, device=self.device)
 
     def encode(self, obs: dict[str, Tensor]) -> Tensor:
         """Per-step features (N, in_dim) from a flat batch of observations."""
@@ -195,8 +207,13 @@ class NavPolicy(nn.Module):
         return torch.cat(parts, dim=-1)
 
     def _gru_seq(self, x: Tensor, h0: Tensor, masks: Tensor) -> tuple[Tensor, Tensor]:
-        """Run the GRU over (T, B, D) with resets where ``masks`` is 0; segments between resets
-        go through cuDNN-style ``nn.GRU`` calls instead of a per-step Python loop."""
+        """Run the GRU over (T, B, D) with resets where ``masks`` is 0. With gradients (the PPO
+        update) on CPU: :func:`masked_gru`, the same function with a cheaper backward; else the
+        segments between resets go through ``nn.GRU`` calls (cuDNN on a GPU)."""
+        if (self.cfg.scripted_gru and torch.is_grad_enabled() and x.device.type == "cpu"
+                and x.shape[0] > 1):
+            out = masked_gru(self.gru, x, h0, masks)
+            return out, out[-1]
         T = x.shape[0]
         has_zero = (masks[1:] == 0).any(dim=-1).nonzero().squeeze(-1) + 1
         bounds = [0] + has_zero.tolist() + [T]
@@ -214,7 +231,9 @@ class NavPolicy(nn.Module):
         """Sequences: obs values (T, B, ...), h0 (B, H), masks (T, B) ->
         logits (T, B, A), values (T, B), features (T, B, H), final hidden (B, H)."""
         T, B = masks.shape
-        flat = {k: v.reshape(T * B, *v.shape[2:]) for k, v in obs.items()}
+        dev = self.device
+        masks, h0 = masks.to(dev), h0.to(dev)
+        flat = {k: v.reshape(T * B, *v.shape[2:]).to(dev) for k, v in obs.items()}
         x = self.encode(flat).view(T, B, -1)
         feats, h_last = self._gru_seq(x, h0, masks)
         return self.actor(feats), self.critic(feats).squeeze(-1), feats, h_last
