@@ -66,5 +66,7 @@ def test_neuro_keys_are_validated_and_stay_out_of_baseline_metas() -> None:
         NavigationConfig(agent="neuro", task_weight=1.5)
     with pytest.raises(ValueError, match="plan_E"):
         NavigationConfig(agent="neuro", plan_E=17)
+    with pytest.raises(ValueError, match="'device'"):
+        NavigationConfig(agent="neuro", device="cuda")
     with pytest.raises(ValueError, match="'agent'"):
         NavigationConfig(agent="neuro2")
