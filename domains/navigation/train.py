@@ -27,11 +27,8 @@ from tbro_domains.navigation.agents import (
     summarize,
 )
 from tbro_domains.navigation.agents.neuro import NEURO_ENV_AGENT, NeuroConfig, NeuroPolicy
-from tbro_domains.navigation.agents.neuro_trainer import (
-    NeuroTrainer,
-    evaluate_neuro,
-    make_neuro_actor,
-)
+from tbro_domains.navigation.agents.neuro_acting import evaluate_neuro, make_neuro_actor
+from tbro_domains.navigation.agents.neuro_trainer import NeuroTrainer
 
 ENV_ID = "tbro/MultiON-v0"
 MAKE_ID = f"tbro_domains.navigation:{ENV_ID}"  # gym.make imports (registers) the domain itself

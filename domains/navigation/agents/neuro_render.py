@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
-from tbro_domains.navigation.agents.neuro_trainer import NeuroActor
+from tbro_domains.navigation.agents.neuro_acting import NeuroActor
 from tbro_domains.navigation.env.multion import MultiONEnv
 from tbro_domains.navigation.env.visualize import frame_panel
 

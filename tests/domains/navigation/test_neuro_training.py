@@ -13,7 +13,8 @@ import torch
 
 from tbro_domains.navigation.agents import PolicyConfig, PPOConfig
 from tbro_domains.navigation.agents.neuro import NeuroConfig, NeuroPolicy
-from tbro_domains.navigation.agents.neuro_trainer import NeuroTrainer, evaluate_neuro
+from tbro_domains.navigation.agents.neuro_acting import evaluate_neuro
+from tbro_domains.navigation.agents.neuro_trainer import NeuroTrainer
 from tbro_domains.navigation.train import make_env_factory
 
 torch.set_num_threads(1)
