@@ -90,7 +90,7 @@ class NavigationConfig:
     device: str = "cpu"
     """Torch device of the policy: "cpu", "cuda", "cuda:N" or "auto" (CUDA when available);
     the envs and the rollout storage stay on the CPU."""
-    threads: int = 1
+    update_threads: int = 1
     """Torch threads of the PPO update (2 uses both cores of an idle 2-core machine;
     collection always runs on one thread, where more only contend)."""
     max_steps: int = 250
@@ -160,7 +160,7 @@ class NavigationConfig:
             "n_train_layouts",
             "checkpoint_every",
             "eval_episodes",
-            "threads",
+            "update_threads",
         )
         for key in positive:
             v = getattr(self, key)
@@ -218,7 +218,7 @@ class NavigationConfig:
             lr=float(self.lr),
             linear_decay=self.lr_decay,
             chunk_updates=self.checkpoint_every,
-            update_threads=self.threads,
+            update_threads=self.update_threads,
         )
 
     def policy(self) -> PolicyConfig:

@@ -71,8 +71,9 @@ def test_help_lists_every_config_key_with_type_default_and_doc(capsys, name):
 
 def test_help_shows_defaults_as_they_are_typed(capsys):
     out = _help(capsys, "navigation")
-    assert "--agent {nomap,oraclemap,oracleegomap,oracleegomap_aux}" in out
-    assert "(default: oracleegomap)" in out and "(default: [0])" in out  # seeds=(0,)
+    assert "--agent {nomap,oraclemap,oracleegomap,oracleegomap_aux,neuro}" in out
+    flat = " ".join(out.split())  # argparse wraps long help lines
+    assert "(default: oracleegomap)" in flat and "(default: [0])" in flat  # seeds=(0,)
     # a preset says what it changes relative to the default
     assert "env_size=11 (default 17)" in out and "total_frames=16384 (= default)" in out
     assert "--debug" in out

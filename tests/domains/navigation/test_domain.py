@@ -155,7 +155,7 @@ def test_run_config_reads_old_run_folders_as_rooms_layouts(tmp_path):
     saved = dataclasses.asdict(NavigationConfig())
     assert saved["layout_family"] == "house"
     old = {k: v for k, v in saved.items()
-           if k not in ("layout_family", "visual_strides", "map_strides", "threads")}
+           if k not in ("layout_family", "visual_strides", "map_strides", "update_threads")}
     (tmp_path / "config.json").write_text(json.dumps(old))
     cfg = run_config(tmp_path)
     assert cfg.layout_family == "rooms"
