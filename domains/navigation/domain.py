@@ -132,8 +132,10 @@ class NavigationConfig:
     """NeuRO only: planner variant (auto: S-MON* for smon, U-MON* for umon)."""
     aggregator: Literal["gvm", "weighted"] = "gvm"
     """NeuRO only: combine the env and task PPO surrogates by GVM or a 0.8 / 0.2 weighted sum."""
-    act_planner: Literal["game", "smoothed"] = "game"
-    """NeuRO only: act with the exact LP (fast) or the smoothed one PPO differentiates."""
+    act_planner: Literal["game", "smoothed"] = "smoothed"
+    """NeuRO only: act with the smoothed LP that PPO differentiates (the PPO ratio is then 1 at
+    the start of an update) or the exact one (about a quarter faster, but on U-MON its
+    tie-broken vertex plans differ from the smoothed ones: 70-78 % of samples clipped)."""
     ablation: Literal["none", "nominal_planner", "eto"] = "none"
     """NeuRO only: the full agent, the nominal planner (point forecast), or ETO (no task gradient)."""
 

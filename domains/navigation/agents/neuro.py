@@ -56,15 +56,16 @@ class NeuroConfig:
     parameters (``found_threshold`` 0.8: an untrained PICNN's near-uniform belief puts half its
     mass within one cell of the agent on the 3 × 3 grid, which must not press FOUND);
     ``temperature`` ρ > 0 the smoothing of the differentiable planner of the PPO
-    update (action selection uses the exact LP, backend ``"game"``); ``picnn_hidden`` /
+    update (and of action selection, see ``act_smoothed``); ``picnn_hidden`` /
     ``picnn_layers`` the PICNN; ``pred_coef`` and ``task_value_coef`` the weights of the
     prediction loss and of the task value head's loss; ``aggregator`` (``"gvm"`` or
     ``"weighted"``) and ``weights`` combine the environment and task PPO surrogates;
     ``calib_capacity`` the calibration buffer's size; ``detach_features`` stops the PICNN's
-    gradients at the GRU state; ``act_smoothed`` acts with the smoothed planner too (then the
-    behaviour policy is the one PPO differentiates, ratio 1 at the update's start; the default
-    acts with the exact LP, faster, and PPO's ratio carries the difference: where the LP has
-    tied optimal plans, e.g. before calibration, the two differ most). ``ablation``:
+    gradients at the GRU state; ``act_smoothed`` (default) acts with the smoothed planner too,
+    so the behaviour policy is the one PPO differentiates (ratio 1 at the update's start);
+    False acts with the exact LP (backend ``"game"``, about a quarter faster) and PPO's ratio
+    carries the difference: where the LP has tied optimal plans the two differ most (U-MON on
+    tiny houses: 70-78 % of the samples clipped). ``ablation``:
     ``"nominal_planner"`` plans against the point forecast ``softmax(−g(x_i, e_v))`` (no set;
     :class:`~tbro_domains.navigation.planner.NominalPlanner`, entropic smoothing ρ on the
     gradient path) with the same FOUND rule; ``"eto"`` (estimate-then-optimize) stops the task
@@ -92,7 +93,7 @@ class NeuroConfig:
     weights: tuple[float, float] = (0.8, 0.2)
     calib_capacity: int = 4096
     detach_features: bool = False
-    act_smoothed: bool = False
+    act_smoothed: bool = True
     ablation: str = "none"
 
     def __post_init__(self) -> None:

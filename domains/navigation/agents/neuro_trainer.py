@@ -3,13 +3,14 @@
 :class:`NeuroTrainer` is a :class:`~tbro_domains.navigation.agents.ppo.PPOTrainer` (same chunks,
 same exact resume, same log rows) whose collection acts with the mixture
 ``π = (1 − λ_b) π_net + λ_b π_task`` (:mod:`~tbro_domains.navigation.agents.neuro`; the planner's
-exact LP, backend ``"game"``, or the smoothed one with ``NeuroConfig.act_smoothed``; the acting
+smoothed LP by default, or the exact one, backend ``"game"``, with ``act_smoothed=False``; the acting
 step is :class:`~tbro_domains.navigation.agents.neuro_acting.NeuroActing`), and whose update
 
 * recomputes ``log π(a)`` of the mixture through the *smoothed* planner (backend ``"qp"``,
   temperature ρ > 0), so the gradient reaches the PICNN (and the GRU) through the LP; the stored
-  log-probabilities are the behaviour policy's (the exact LP), so PPO's ratio is the importance
-  weight of the smoothed policy against it (``logp_gap`` logs its size at the update's start);
+  log-probabilities are the behaviour policy's (the smoothed or the exact LP), so PPO's ratio
+  is the importance weight of the smoothed policy against it (``logp_gap`` logs its size at
+  the update's start);
 * has two PPO surrogates with the same ratio: the environment's advantage (critic ``V``) and the
   task advantage (its own head ``V_task``) of ``r_task = γ Φ(s') − Φ(s)``, ``Φ = −robust value``
   (potential-based, so it cannot change the optimal policy; Φ of a terminal state is 0, Φ is held

@@ -59,8 +59,8 @@ def test_neuro_keys_are_validated_and_stay_out_of_baseline_metas() -> None:
     neuro = NavigationConfig(agent="neuro", task_weight=0.1)
     assert neuro.training_meta(0)["task_weight"] == 0.1
     assert neuro.neuro().task_weight == 0.1 and neuro.neuro().variant is None
-    assert not neuro.neuro().act_smoothed
-    assert NavigationConfig(agent="neuro", act_planner="smoothed").neuro().act_smoothed
+    assert neuro.neuro().act_smoothed  # the default: PPO's ratio is 1 at an update's start
+    assert not NavigationConfig(agent="neuro", act_planner="game").neuro().act_smoothed
     assert NavigationConfig(agent="neuro", ablation="eto").neuro().ablation == "eto"
     with pytest.raises(ValueError, match="task_weight"):
         NavigationConfig(agent="neuro", task_weight=1.5)
