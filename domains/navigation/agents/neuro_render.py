@@ -14,7 +14,7 @@ import numpy as np
 
 from tbro_domains.navigation.agents.neuro_acting import NeuroActor
 from tbro_domains.navigation.env.multion import MultiONEnv
-from tbro_domains.navigation.env.visualize import frame_panel
+from tbro_domains.navigation.env.visualize import frame_panel, save_strip
 
 
 def belief_heatmap(belief: np.ndarray, E: int, width: int) -> np.ndarray:
@@ -48,8 +48,6 @@ def save_neuro_episode_strip(env: MultiONEnv, actor: NeuroActor, path: str | Pat
                              tile_size: int = 8) -> Path:
     """Run one episode with ``actor`` and write every ``every``-th frame, up to ``max_frames``,
     side by side to a PNG, each above the belief heatmap of the decision taken on it."""
-    from PIL import Image
-
     base = getattr(env, "unwrapped", env)
     E = actor.policy.neuro.E
     obs, _ = env.reset(seed=seed)
@@ -69,9 +67,4 @@ def save_neuro_episode_strip(env: MultiONEnv, actor: NeuroActor, path: str | Pat
         obs, _, terminated, truncated, _ = env.step(a)
         done = bool(terminated or truncated)
         t += 1
-    gap = np.full((panels[0].shape[0], 4, 3), 255, dtype=np.uint8)
-    strip = np.concatenate([p for panel in panels for p in (panel, gap)][:-1], axis=1)
-    out = Path(path)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    Image.fromarray(strip).save(out)
-    return out
+    return save_strip(panels, path)

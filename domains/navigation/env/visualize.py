@@ -37,6 +37,24 @@ def frame_panel(env: MultiONEnv, obs: dict[str, Any], tile_size: int = 8) -> np.
     return np.concatenate(parts, axis=0)
 
 
+def save_strip(panels: Sequence[np.ndarray], path: str | Path) -> Path:
+    """Write equal-height uint8 RGB panels side by side (4-pixel white gaps) as a PNG,
+    atomically (temporary file + rename), and return the path."""
+    from PIL import Image
+
+    gap = np.full((panels[0].shape[0], 4, 3), 255, dtype=np.uint8)
+    strip = np.concatenate([p for panel in panels for p in (panel, gap)][:-1], axis=1)
+    out = Path(path)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out.with_name(f".{out.stem}.tmp{out.suffix}")
+    try:
+        Image.fromarray(strip).save(tmp)
+        tmp.replace(out)
+    finally:
+        tmp.unlink(missing_ok=True)
+    return out
+
+
 def save_episode_strip(
     env: MultiONEnv,
     path: str | Path,
@@ -49,8 +67,6 @@ def save_episode_strip(
 ) -> Path:
     """Run one episode (scripted ``actions``, a ``policy(obs) -> action``, or random actions)
     and write every ``every``-th frame, up to ``max_frames``, side by side to a PNG."""
-    from PIL import Image
-
     base = getattr(env, "unwrapped", env)
     obs, _ = env.reset(seed=seed)
     rng = np.random.default_rng(seed)
@@ -71,9 +87,4 @@ def save_episode_strip(
             panels.append(frame_panel(base, obs, tile_size))
         if terminated or truncated:
             break
-    gap = np.full((panels[0].shape[0], 4, 3), 255, dtype=np.uint8)
-    strip = np.concatenate([p for panel in panels for p in (panel, gap)][:-1], axis=1)
-    out = Path(path)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    Image.fromarray(strip).save(out)
-    return out
+    return save_strip(panels, path)
