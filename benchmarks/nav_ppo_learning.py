@@ -7,7 +7,9 @@ and evaluates the final policy on the training layouts and on unseen test layout
 
 - ``before``: 8 envs x 128 steps, 4 epochs x 2 minibatches, encoders with strides (2, 2, 1) /
   (1, 2, 2) — the setup of the first navigation baselines;
-- ``after``: the defaults now, 16 envs x 64 steps, 2 epochs x 4 minibatches, strides (2, 2).
+- ``after``: the defaults now, 16 envs x 64 steps, 2 epochs x 4 minibatches, strides (2, 2);
+- ``after_4x2``: ``after`` with the update schedule of ``before`` (4 epochs x 2 minibatches);
+- ``after_8x128``: ``after`` with the sequences of ``before`` (8 envs x 128 steps).
 
 The seed varies the network initialisation, the env episodes and the action sampling; both
 setups see the same seeds. Cells are resumable (``nav_ppo_learning_run/<setup>_seed<S>/``
@@ -49,6 +51,10 @@ SETUPS: dict[str, tuple[dict[str, Any], dict[str, Any]]] = {
         {"visual_strides": (2, 2, 1), "map_strides": (1, 2, 2)},
     ),
     "after": ({}, {}),
+    # isolating what costs the faster setup its learning per frame: the update schedule of
+    # "before" (4 epochs x 2 minibatches of 512 frames) or its longer sequences (8 envs x 128)
+    "after_4x2": ({"epochs": 4, "num_minibatches": 2}, {}),
+    "after_8x128": ({"num_envs": 8, "rollout_len": 128}, {}),
 }
 
 

@@ -19,9 +19,13 @@ equality rows, i.e. ``∂value/∂(Wᵀλ)`` — the belief heatmap) and the tas
 Differentiability. The value's gradient w.r.t. ``(A_i, b_i, c)`` is exact (the KKT adjoint of an
 LP equals the envelope derivative ``∂v/∂b_i = ξ_i``, ``∂v/∂A_i = −ξ_i [m_i*; σ_i*]ᵀ``,
 ``∂v/∂c = λ*``). ``λ*`` itself is piecewise constant in the data, so ``temperature = ρ > 0``
-adds ``½ρ‖·‖²`` to the LP (the ``"qp"`` backend's documented smoothing over all of the LP's
-variables): the solution becomes unique and smooth in the data and the smoothed value converges
-to the LP value as ρ → 0 (``tests/domains/navigation/test_planner.py``).
+adds ``½ρ‖λ‖²`` to the agent's side of the game (backends ``"qp"`` / ``"dense"``): the plan
+becomes unique and Lipschitz in the data and the smoothed value converges to the LP value as
+ρ → 0 (``tests/domains/navigation/test_planner.py``). Only the plan is smoothed: nature's side
+(the support-function certificate ``ξ_i, ν_i, η_i`` of each set) stays exact. (Smoothing every
+variable of the LP instead, as a first version did, penalises ``‖ξ_i‖²``: the certificate then
+leans on the simplex multiplier, the set's rows drop out of the solution, the beliefs stop being
+distributions, and the task gradient to the PICNN fell to ~1e-11.)
 
 Actions (``π_task``): the first move of each path maps to an action of the MultiON agent —
 ahead → forward, left / right → turn left / right, back → half to each turn, stay → FOUND when
@@ -48,9 +52,12 @@ from tbro_domains.navigation.path_library import AHEAD, BACK, LEFT, RIGHT, STAY,
 #: planner variants: which targets enter the game and the default length price κ
 VARIANTS = {"u_mon": 0.0, "s_mon_star": 0.05, "s_mon_sharp": 0.0}
 #: ``"game"``: row generation on nature's LP (fast, exact value gradient); ``"qp"``: the builder's
-#: LP through :class:`tbro.RobustLayer` (needed for ``temperature > 0``); ``"cvxpylayers"``: the
-#: reference
-PLANNER_BACKENDS = ("game", "qp", "cvxpylayers")
+#: LP through :class:`tbro.RobustLayer` (needed for ``temperature > 0``); ``"dense"``: the same
+#: LP through the layer's batched dense backend (the whole batch at once in torch, CPU or GPU);
+#: ``"cvxpylayers"``: the reference
+PLANNER_BACKENDS = ("game", "qp", "dense", "cvxpylayers")
+#: the backends that smooth (``temperature > 0``) and return nature's worst case (duals)
+SMOOTHING_BACKENDS = ("qp", "dense")
 #: MultiON actions
 FOUND, FORWARD, TURN_LEFT, TURN_RIGHT = range(4)
 
@@ -186,7 +193,8 @@ class SearchPlanner(_PlannerBase):
     off a :class:`tbro.PICNN`). ``backend`` (:data:`PLANNER_BACKENDS`): ``"game"`` solves the LP
     exactly by row generation on its dual (:mod:`~tbro_domains.navigation.game_solver`, the
     fast default); ``"qp"`` solves the builder's LP through :class:`tbro.RobustLayer` (HiGHS +
-    KKT adjoint; the one that smooths); ``"cvxpylayers"`` is the reference. ``temperature`` is
+    KKT adjoint; it smooths); ``"dense"`` the same LP by the layer's batched dense backend (it
+    smooths too; the GPU path); ``"cvxpylayers"`` is the reference. ``temperature`` is
     the quadratic smoothing ρ (0: the exact LP). One LP / solver per number of targets, built on
     first use. ``solver_args`` go to the game solver (``initial``, ``add``, ``tol``) or to the
     layer.
@@ -205,8 +213,9 @@ class SearchPlanner(_PlannerBase):
             raise ValueError(f"temperature must be a finite number >= 0, got {temperature!r}")
         if backend not in PLANNER_BACKENDS:
             raise ValueError(f"backend must be one of {PLANNER_BACKENDS}, got {backend!r}")
-        if temperature and backend != "qp":
-            raise ValueError("temperature (quadratic smoothing) needs backend='qp'")
+        if temperature and backend not in SMOOTHING_BACKENDS:
+            raise ValueError(f"temperature (quadratic smoothing) needs a backend in "
+                             f"{SMOOTHING_BACKENDS}, got {backend!r}")
         self.n_rows, self.n_aux = int(n_rows), int(n_aux)
         self.backend = backend
         self.temperature = float(temperature)
@@ -290,6 +299,8 @@ class _Game:
         self.locations = [cp.Parameter(V, name=f"target{i}_location") for i in range(n)]
         z = lib.Gamma * np.ones(V) - lib.D.T @ self.lam  # Wᵀλ on the simplex, W = Γ1 − D
         objective = sum(z @ m for m in self.locations) + self.cost @ self.lam
+        if temperature:  # smooth the plan only, not nature's certificate (module docstring)
+            objective = objective + 0.5 * temperature * cp.sum_squares(self.lam)
         self.nominal = cp.Problem(cp.Minimize(objective), [cp.sum(self.lam) == 1])
         self.sets = [tbro.PICNNSet(V, n_rows, n_aux, simplex=True, name=f"target{i}")
                      for i in range(n)]
@@ -298,7 +309,7 @@ class _Game:
         assert [p.id for p in params[: 2 * n]] == [p.id for s in self.sets for p in s.parameters]
         assert params[-1].id == self.cost.id
         self.layer = tbro.RobustLayer(self.robust.problem, params, [self.lam], backend=backend,
-                                      smoothing=temperature, solver_args=solver_args)
+                                      solver_args=solver_args)
         # the dual's equality rows "A_mᵀξ + ν1 − η = Wᵀλ" of each target: multipliers = m_i*
         self.belief_rows = [self._belief_constraint(s) for s in self.sets]
 
@@ -319,7 +330,7 @@ class _Game:
             tensors += [A[:, i], b[:, i]]
         res = self.layer(*tensors, c)
         beliefs = None
-        if self.layer.backend_name == "qp":
+        if self.layer.backend_name in SMOOTHING_BACKENDS:
             beliefs = torch.stack([self.layer.dual_values(con) for con in self.belief_rows], 1)
             beliefs = beliefs.to(A.dtype)
         return res.solution[0], res.value, res.ok, beliefs

@@ -97,7 +97,11 @@ def test_log_probability_gradient_reaches_the_picnn_and_matches_finite_differenc
     assert all(p.grad is None for n, p in pol.named_parameters() if not n.startswith("picnn"))
     h = 1e-5
     checked = 0
-    for name in ("b_lin.0.bias", "v_gate.1.bias", "b_lin.2.weight"):
+    # the three parameter tensors with the largest derivatives (the planner's gradient path
+    # runs through the lift's rows; some tensors only shape non-binding rows here)
+    top = sorted((n for n, g in grads.items() if g is not None),
+                 key=lambda n: -float(grads[n].abs().max()))[:3]
+    for name in top:
         p = dict(pol.picnn.named_parameters())[name]
         g = grads[name].reshape(-1)
         for j in torch.argsort(g.abs(), descending=True)[:2].tolist():
@@ -113,6 +117,7 @@ def test_log_probability_gradient_reaches_the_picnn_and_matches_finite_differenc
             assert fd == pytest.approx(float(g[j]), rel=1e-3, abs=1e-6), (name, j)
             checked += abs(fd) > 1e-6
     assert checked >= 3  # non-trivial derivatives were compared
+    assert max(float(g.abs().max()) for g in grads.values() if g is not None) > 0.1
 
 
 def test_a_deferred_stay_and_the_fallback_keep_the_mixture_exact():

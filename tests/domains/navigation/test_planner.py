@@ -256,7 +256,7 @@ def test_bad_inputs():
         SearchPlanner(lib, 4, 0, variant="x")
     with pytest.raises(ValueError, match="backend must be"):
         SearchPlanner(lib, 4, 0, backend="nope")
-    with pytest.raises(ValueError, match="temperature .* needs backend='qp'"):
+    with pytest.raises(ValueError, match="temperature .* needs a backend in"):
         SearchPlanner(lib, 4, 0, temperature=0.1)
     planner = SearchPlanner(lib, 4, 0, variant="s_mon_sharp")
     with pytest.raises(ValueError, match="A must have shape"):
@@ -309,3 +309,78 @@ def test_readme_planner_example_runs():
     plan = ns["plan"]
     assert bool(plan.ok.all()) and plan.lam.shape == (2, 393)
     assert torch.allclose(plan.action_probs().sum(1), torch.ones(2, dtype=torch.float64))
+
+
+def test_dense_backend_equals_the_qp_backend_on_the_smoothed_game():
+    """The NeuRO update's planner (two targets, blocked cells, ρ = 0.1) through the batched
+    dense backend: plans, values and the action distribution's gradient with respect to the
+    PICNN's parameters equal the ``qp`` backend's, and nature's worst case is a distribution."""
+    lib = PathLibrary(3, 4)
+    n, B = 2, 4
+    net, x, q = picnn_instance(lib, n, B, seed=11)
+    blocked = torch.zeros(B, lib.V, dtype=torch.float64)
+    blocked[:, 1] = 1.0
+    weights = torch.linspace(0.0, 1.0, 4, dtype=torch.float64)
+    params = [p for p in net.parameters() if p.requires_grad]
+    out = {}
+    for backend in ("qp", "dense"):
+        planner = SearchPlanner.from_picnn(lib, net, backend=backend, temperature=0.1)
+        A, b = lifts(net, x, q, B, n)
+        plan = planner(A, b, blocked)
+        assert bool(plan.ok.all()), planner.last_failures
+        loss = (plan.action_probs() @ weights).sum() + plan.value.sum()
+        grads = torch.autograd.grad(loss, params, allow_unused=True)
+        out[backend] = (plan, [g for g in grads if g is not None])
+    (pq, gq), (pd, gd) = out["qp"], out["dense"]
+    assert torch.allclose(pd.lam, pq.lam, atol=1e-6)
+    assert torch.allclose(pd.value, pq.value, rtol=1e-8, atol=1e-8)
+    assert len(gd) == len(gq) and max(float(g.abs().max()) for g in gd) > 1e-4
+    for a, b_ in zip(gd, gq, strict=True):
+        assert torch.allclose(a, b_, rtol=1e-4, atol=1e-7)
+    assert pd.beliefs is not None
+    assert torch.allclose(pd.beliefs.sum(-1), torch.ones(B, n, dtype=torch.float64), atol=1e-6)
+    assert bool((pd.beliefs > -1e-8).all())
+
+
+def test_smoothing_leaves_nature_exact_so_the_task_gradient_reaches_the_picnn():
+    """Smoothing the plan only (½ρ‖λ‖²): nature's worst cases stay distributions in their sets,
+    and the gradient of the plan's value and action distribution with respect to the PICNN's
+    parameters is far from zero and equals finite differences. (With every variable of the LP
+    smoothed, this gradient was ~1e-11 and the beliefs summed to 1.39 on this instance.)"""
+    lib = PathLibrary(3, 4)
+    n, B = 2, 4
+    net, x, q = picnn_instance(lib, n, B, seed=11)
+    planner = SearchPlanner.from_picnn(lib, net, backend="qp", temperature=0.1)
+    weights = torch.linspace(0.0, 1.0, 4, dtype=torch.float64)
+
+    def loss():
+        A, b = lifts(net, x, q, B, n)
+        plan = planner(A, b)
+        assert bool(plan.ok.all()), planner.last_failures
+        return plan.value.sum() + (plan.action_probs() @ weights).sum(), plan, A, b
+
+    value, plan, A, b = loss()
+    beliefs = plan.beliefs.numpy()
+    assert np.allclose(beliefs.sum(-1), 1.0, atol=1e-5) and beliefs.min() > -1e-4
+    for j in range(B):
+        for i in range(n):
+            st = tbro.PICNNSet(lib.V, A.shape[2], A.shape[3] - lib.V, simplex=True)
+            assert st.contains(np.clip(beliefs[j, i], 0, None), A[j, i].detach().numpy(),
+                               b[j, i].detach().numpy(), tol=1e-4)
+    params = [p for p in net.parameters() if p.requires_grad]
+    grads = torch.autograd.grad(value, params, allow_unused=True)
+    k = max((i for i, g in enumerate(grads) if g is not None),
+            key=lambda i: float(grads[i].abs().max()))
+    g, p = grads[k], params[k]
+    assert float(g.abs().max()) > 1.0
+    h = 1e-6
+    for flat in (int(g.abs().argmax()), int(g.abs().argmin())):
+        idx = np.unravel_index(flat, g.shape)
+        with torch.no_grad():
+            old = float(p[idx])
+            p[idx] = old + h
+            fp = float(loss()[0])
+            p[idx] = old - h
+            fm = float(loss()[0])
+            p[idx] = old
+        assert float(g[idx]) == pytest.approx((fp - fm) / (2 * h), rel=1e-4, abs=1e-5)
