@@ -18,6 +18,9 @@ step is :class:`~tbro_domains.navigation.agents.neuro_acting.NeuroActing`), and 
   ``V_task``); the two surrogate gradients are combined by :class:`tbro.GVM` (or
   :class:`tbro.WeightedSum`, ``NeuroConfig.aggregator``), the value losses, the entropy of
   ``π_net`` and the PICNN's prediction loss are added to that direction;
+* logs the size of each surrogate's gradient on the PICNN's parameters (``picnn_env_grad``,
+  ``picnn_task_grad``: the norms of ∇L_env and ∇L_task restricted to the PICNN, before they are
+  combined), the measure of how much the task reaches the sets;
 * then recalibrates ``q`` from the buffer of past rollouts' (x_i, true cell) pairs; the next
   rollout acts with it and logs its empirical coverage on its own (held-out) pairs.
 
@@ -350,6 +353,7 @@ class NeuroTrainer(PPOTrainer):
                     weights = torch.tensor([1.0, 0.0])
                 else:
                     self._aggregate(l_env, l_task, shared, params)
+                    logs["picnn_env_grad"], logs["picnn_task_grad"] = self.last_picnn_grad
                     weights = getattr(self.aggregator, "last_weights", None)
                     if weights is None:
                         weights = torch.as_tensor(self.nc.weights)
@@ -375,7 +379,12 @@ class NeuroTrainer(PPOTrainer):
             gs = torch.autograd.grad(loss, params, retain_graph=True, allow_unused=True)
             rows.append(torch.cat([(g if g is not None else torch.zeros_like(p)).reshape(-1)
                                    for g, p in zip(gs, params, strict=True)]))
-        direction = self.aggregator.combine(torch.stack(rows))
+        stacked = torch.stack(rows)
+        # the size of each surrogate's gradient on the PICNN (the task's path into the sets)
+        ids = {id(p) for p in self.policy.picnn.parameters()}
+        sel = torch.cat([torch.full((p.numel(),), id(p) in ids, dtype=torch.bool) for p in params])
+        self.last_picnn_grad = stacked[:, sel].norm(dim=1).detach()
+        direction = self.aggregator.combine(stacked)
         gs = torch.autograd.grad(shared, params, allow_unused=True)
         offset = 0
         for p, g in zip(params, gs, strict=True):
