@@ -22,7 +22,8 @@ LP equals the envelope derivative ``∂v/∂b_i = ξ_i``, ``∂v/∂A_i = −ξ_
 adds ``½ρ‖λ‖²`` to the agent's side of the game (backends ``"qp"`` / ``"dense"``): the plan
 becomes unique and Lipschitz in the data and the smoothed value converges to the LP value as
 ρ → 0 (``tests/domains/navigation/test_planner.py``). Only the plan is smoothed: nature's side
-(the support-function certificate ``ξ_i, ν_i, η_i`` of each set) stays exact. (Smoothing every
+(the support-function certificate ``ξ_i, ν_i, η_i`` of each set) stays exact up to the tiny
+:data:`CERTIFICATE_SMOOTHING` that makes the problem strictly convex. (Smoothing every
 variable of the LP instead, as a first version did, penalises ``‖ξ_i‖²``: the certificate then
 leans on the simplex multiplier, the set's rows drop out of the solution, the beliefs stop being
 distributions, and the task gradient to the PICNN fell to ~1e-11.)
@@ -58,6 +59,11 @@ VARIANTS = {"u_mon": 0.0, "s_mon_star": 0.05, "s_mon_sharp": 0.0}
 PLANNER_BACKENDS = ("game", "qp", "dense", "cvxpylayers")
 #: the backends that smooth (``temperature > 0``) and return nature's worst case (duals)
 SMOOTHING_BACKENDS = ("qp", "dense")
+#: ½ε‖·‖² over all of the smoothed game's variables: makes the QP strictly convex, so nature's
+#: certificate, the solution and its gradient are unique (without it, degenerate members gave the
+#: ``qp`` and ``dense`` backends different, equally valid subgradients); biases the value by
+#: O(ε‖ξ‖²) ≈ 1e-5 on the planner's tests
+CERTIFICATE_SMOOTHING = 1e-6
 #: MultiON actions
 FOUND, FORWARD, TURN_LEFT, TURN_RIGHT = range(4)
 
@@ -309,6 +315,7 @@ class _Game:
         assert [p.id for p in params[: 2 * n]] == [p.id for s in self.sets for p in s.parameters]
         assert params[-1].id == self.cost.id
         self.layer = tbro.RobustLayer(self.robust.problem, params, [self.lam], backend=backend,
+                                      smoothing=CERTIFICATE_SMOOTHING if temperature else 0.0,
                                       solver_args=solver_args)
         # the dual's equality rows "A_mᵀξ + ν1 − η = Wᵀλ" of each target: multipliers = m_i*
         self.belief_rows = [self._belief_constraint(s) for s in self.sets]

@@ -172,46 +172,61 @@ def clarabel_cones(dims: Any) -> list[Any]:
     return cones
 
 
-def _solve_kkt(p: sp.csc_matrix, a_act: sp.csc_matrix, g: np.ndarray, refine: int = 8
-               ) -> tuple[np.ndarray, np.ndarray, float]:
-    """Solve the active-set KKT system ``[[P, Aᵀ], [A, 0]] [u; v] = [g; 0]``.
+class KKTSystem:
+    """The active-set KKT system ``[[P, Aᵀ], [A, 0]] [u; v] = [g; 0]`` of one member.
 
-    One sparse LDLᵀ factorisation (QDLDL) of the quasi-definite regularisation
+    Solved by a sparse LDLᵀ factorisation (QDLDL) of the quasi-definite regularisation
     ``[[P + δI, Aᵀ], [A, −δI]]`` followed by iterative refinement against the exact matrix, so the
-    result solves the unregularised system whenever it is solvable. Returns ``(u, v, residual)``
-    with the relative residual of the exact system (large only for a singular, inconsistent one).
+    result solves the unregularised system whenever it is solvable. The factorisations are kept,
+    so a second right-hand side (GVM's second surrogate, a second ``autograd.grad``) costs only
+    the triangular solves.
     """
-    n, k = p.shape[0], a_act.shape[0]
-    kkt = sp.bmat([[p, a_act.T], [a_act, None]], format="csc") if k else sp.csc_matrix(p)
-    rhs = np.concatenate([g, np.zeros(k)])
-    scale = max(1.0, float(abs(kkt).max()) if kkt.nnz else 1.0)
-    norm = 1.0 + float(np.abs(rhs).max())
-    best, best_res = None, np.inf
-    for rel_delta in (1e-9, 1e-7, 1e-5):
-        delta = rel_delta * scale
-        reg = sp.diags(np.concatenate([np.full(n, delta), np.full(k, -delta)]), format="csc")
-        try:
-            solver = qdldl.Solver((kkt + reg).tocsc())
-        except RuntimeError:  # a zero pivot: retry with a larger regularisation
-            continue
-        sol = solver.solve(rhs)
-        res = np.inf
-        for _ in range(refine):
-            r = rhs - kkt @ sol
-            res = float(np.abs(r).max()) / norm
-            if res < 1e-13:
+
+    def __init__(self, p: sp.csc_matrix, a_act: sp.csc_matrix, refine: int = 8) -> None:
+        self.n, self.k = p.shape[0], a_act.shape[0]
+        self.kkt = (sp.bmat([[p, a_act.T], [a_act, None]], format="csc") if self.k
+                    else sp.csc_matrix(p))
+        self.scale = max(1.0, float(abs(self.kkt).max()) if self.kkt.nnz else 1.0)
+        self.refine = refine
+        self._factors: dict[float, Any] = {}
+
+    def _factor(self, rel_delta: float) -> Any:
+        if rel_delta not in self._factors:
+            delta = rel_delta * self.scale
+            reg = sp.diags(np.concatenate([np.full(self.n, delta), np.full(self.k, -delta)]),
+                           format="csc")
+            try:
+                self._factors[rel_delta] = qdldl.Solver((self.kkt + reg).tocsc())
+            except RuntimeError:  # a zero pivot: the caller retries with a larger δ
+                self._factors[rel_delta] = None
+        return self._factors[rel_delta]
+
+    def solve(self, g: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
+        """``(u, v, residual)`` with the relative residual of the exact system (large only for
+        a singular, inconsistent one)."""
+        kkt, n = self.kkt, self.n
+        rhs = np.concatenate([g, np.zeros(self.k)])
+        norm = 1.0 + float(np.abs(rhs).max())
+        best, best_res = None, np.inf
+        for rel_delta in (1e-9, 1e-7, 1e-5):
+            solver = self._factor(rel_delta)
+            if solver is None:
+                continue
+            sol = solver.solve(rhs)
+            for _ in range(self.refine):
+                r = rhs - kkt @ sol
+                if float(np.abs(r).max()) / norm < 1e-13:
+                    break
+                sol = sol + solver.solve(r)
+            res = float(np.abs(rhs - kkt @ sol).max()) / norm
+            if res < best_res:
+                best, best_res = sol, res
+            if res < 1e-10:
                 break
-            sol = sol + solver.solve(r)
-        res = float(np.abs(rhs - kkt @ sol).max()) / norm
-        if res < best_res:
-            best, best_res = sol, res
-        if res < 1e-10:
-            break
-    if best is None:  # last resort for tiny or pathological systems: dense least squares
-        best = np.linalg.lstsq(kkt.toarray(), rhs, rcond=None)[0]
-        best_res = float(np.abs(rhs - kkt @ best).max()) / norm
-    sol, res = best, best_res
-    return sol[:n], sol[n:], res
+        if best is None:  # last resort for tiny or pathological systems: dense least squares
+            best = np.linalg.lstsq(kkt.toarray(), rhs, rcond=None)[0]
+            best_res = float(np.abs(rhs - kkt @ best).max()) / norm
+        return best[:n], best[n:], best_res
 
 
 class _QPSolve(torch.autograd.Function):
@@ -261,6 +276,7 @@ class _QPSolve(torch.autograd.Function):
             zs[i] = z
             members.append((p, a, x, z, s))
         ctx.members = members
+        ctx.kkt = {}
         ctx.canon = canon
         ctx.has_p = p_vals is not None
         ctx.backend = backend
@@ -288,8 +304,9 @@ class _QPSolve(torch.autograd.Function):
             active[:nz] = True
             active[nz : nz + nn] = z[nz : nz + nn] > s[nz : nz + nn]
             idx = np.flatnonzero(active)
-            a_act = a[idx]
-            u, v, kres = _solve_kkt(p, sp.csc_matrix(a_act), g_all[i])
+            if i not in ctx.kkt:  # kept for a second backward through the same solve
+                ctx.kkt[i] = KKTSystem(p, sp.csc_matrix(a[idx]))
+            u, v, kres = ctx.kkt[i].solve(g_all[i])
             if kres > 1e-8:
                 notes.append(f"member {i}: singular KKT system (residual {kres:.1e}); the gradient "
                              "is that of the regularised system")

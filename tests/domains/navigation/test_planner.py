@@ -183,8 +183,10 @@ def test_smoothing_converges_to_the_lp_and_is_differentiable():
     for rho in (1e-1, 1e-2, 1e-3, 1e-4, 1e-5):
         v = float(SearchPlanner.from_picnn(lib, net, backend="qp", temperature=rho)(A, b).value)
         gaps.append(abs(v - exact))
-    # O(ρ): the gap shrinks by about 10× per decade of ρ
-    assert all(g2 < 0.2 * g1 for g1, g2 in zip(gaps, gaps[1:], strict=False)) and gaps[-1] < 1e-3
+    # O(ρ): the gap shrinks by about 10× per decade of ρ down to the floor of the certificate's
+    # ε-smoothing (O(ε‖ξ‖²), ~2e-5 here)
+    assert all(g2 < 0.2 * g1 for g1, g2 in zip(gaps[:3], gaps[1:3], strict=False))
+    assert gaps[-1] < 5e-5
     # the smoothed plan's action distribution has a gradient, equal to finite differences
     planner = SearchPlanner.from_picnn(lib, net, backend="qp", temperature=1e-1)
     weights = torch.linspace(0.0, 1.0, 4, dtype=torch.float64)
@@ -339,7 +341,7 @@ def test_dense_backend_equals_the_qp_backend_on_the_smoothed_game():
         assert torch.allclose(a, b_, rtol=1e-4, atol=1e-7)
     assert pd.beliefs is not None
     assert torch.allclose(pd.beliefs.sum(-1), torch.ones(B, n, dtype=torch.float64), atol=1e-6)
-    assert bool((pd.beliefs > -1e-8).all())
+    assert float(pd.beliefs.min()) > -1e-4, float(pd.beliefs.min())  # O(ε): certificate smoothing
 
 
 def test_smoothing_leaves_nature_exact_so_the_task_gradient_reaches_the_picnn():
