@@ -228,3 +228,22 @@ def test_dual_values_need_the_qp_backend():
     layer(torch.ones(2, dtype=torch.float64))
     with pytest.raises(UnsupportedProblemError, match="returns no duals"):
         layer.dual_values(con)
+
+
+def test_a_second_backward_through_one_solve_reuses_the_kkt_factorisations():
+    """Two ``autograd.grad`` calls through the same forward (as GVM does for its two surrogates)
+    give the gradients of two separate forwards; the second reuses the first's factorisations."""
+    rp, x, _ = _qp()
+    ins = _inputs()
+    layer = RobustLayer.from_robust(rp, variables=[x])
+    gen = torch.Generator().manual_seed(2)
+    w1, w2 = (torch.randn(3, 6, generator=gen, dtype=torch.float64) for _ in range(2))
+    leaves = [t.clone().requires_grad_(True) for t in ins]
+    sol = layer(*leaves).solution[0]
+    g1 = torch.autograd.grad((w1 * sol).sum(), leaves, retain_graph=True)
+    g2 = torch.autograd.grad((w2 * sol).sum(), leaves)
+    for w, g in ((w1, g1), (w2, g2)):
+        fresh = [t.clone().requires_grad_(True) for t in ins]
+        ref = torch.autograd.grad((w * layer(*fresh).solution[0]).sum(), fresh)
+        for a, b in zip(g, ref, strict=True):
+            assert torch.equal(a, b)
