@@ -9,7 +9,8 @@ and evaluates the final policy on the training layouts and on unseen test layout
   (1, 2, 2) — the setup of the first navigation baselines;
 - ``after``: the defaults now, 16 envs x 64 steps, 2 epochs x 4 minibatches, strides (2, 2);
 - ``after_4x2``: ``after`` with the update schedule of ``before`` (4 epochs x 2 minibatches);
-- ``after_8x128``: ``after`` with the sequences of ``before`` (8 envs x 128 steps).
+- ``after_8x128``: ``after`` with the sequences of ``before`` (8 envs x 128 steps);
+- ``after_oldenc``: ``after`` with the encoders of ``before`` (strides (2, 2, 1) / (1, 2, 2)).
 
 The seed varies the network initialisation, the env episodes and the action sampling; both
 setups see the same seeds. Cells are resumable (``nav_ppo_learning_run/<setup>_seed<S>/``
@@ -55,6 +56,8 @@ SETUPS: dict[str, tuple[dict[str, Any], dict[str, Any]]] = {
     # "before" (4 epochs x 2 minibatches of 512 frames) or its longer sequences (8 envs x 128)
     "after_4x2": ({"epochs": 4, "num_minibatches": 2}, {}),
     "after_8x128": ({"num_envs": 8, "rollout_len": 128}, {}),
+    # ... or the cheaper encoders (strides (2, 2) instead of (2, 2, 1) / (1, 2, 2))
+    "after_oldenc": ({}, {"visual_strides": (2, 2, 1), "map_strides": (1, 2, 2)}),
 }
 
 
@@ -131,9 +134,10 @@ def report(args: argparse.Namespace) -> str:
     curves = read_rows(args.out.with_name(args.out.stem + "_curves.csv"))
     lines = [
         "| setup | seeds | frames | median frames/s (wall, per update) | train Success | "
-        "test Success | test SPL | test Progress |",
-        "|---|---|---|---|---|---|---|---|",
+        "test Success | test SPL | test Progress | frames to 0.9 (per seed) |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
+    edges = np.linspace(0, args.frames, 16)
     per: dict[str, dict[str, np.ndarray]] = {}
     for setup in SETUPS:
         rs = [r for r in rows if r["setup"] == setup]
@@ -146,10 +150,16 @@ def report(args: argparse.Namespace) -> str:
         def ms(k: str, col: dict[str, np.ndarray] = col) -> str:
             return f"{col[k].mean():.3f} ± {col[k].std():.3f}"
 
+        pts = curve_points(curves, setup, edges) if curves else np.zeros((0, 0))
+        to90 = []
+        for row in pts:  # the end of the first 20k-frame bin whose training Success is >= 0.9
+            hit = np.flatnonzero(np.nan_to_num(row) >= 0.9)
+            to90.append(f"{edges[hit[0] + 1] / 1e3:.0f}k" if hit.size else "never")
         lines.append(
             f"| {setup} | {len(rs)} | {int(float(rs[0]['frames'])):,} | "
             f"{col['median_update_fps'].mean():.0f} | {ms('train_success')} | "
-            f"{ms('test_success')} | {ms('test_spl')} | {ms('test_progress')} |"
+            f"{ms('test_success')} | {ms('test_spl')} | {ms('test_progress')} | "
+            f"{', '.join(to90)} |"
         )
     s = setting(args)
     text = (

@@ -5,15 +5,16 @@ Every arm trains the same NeuRO agent (same seeds, same env, S-MON and U-MON, 11
 few updates with ``NeuroConfig`` defaults (α = 0.1, ρ = 0.1, τ = 4) except: the smoothing of the
 update's planner — ``plan_only`` adds ½ρ‖λ‖² (``planner._Game``, the planner now),
 ``all_variables`` ½ρ‖·‖² over all of the LP's variables through the layer (nature's certificate
-included; the first version) — and the planning grid ``(E, cell)`` (E × E planning cells of
+included; the first version) — the planning grid ``(E, cell)`` (E × E planning cells of
 ``cell`` × ``cell`` env cells around the agent, plus the outside cell; FOUND's success radius 0
-planning cells when ``cell > 1``). Per update the trainer logs ``picnn_env_grad`` /
-``picnn_task_grad``, the norms of the two surrogates' gradients restricted to the PICNN; the
-last rollout gives the fraction of (step, target) pairs whose true cell is the outside cell.
-Writes
+planning cells when ``cell > 1``), and whether nature may use the outside cell (DESIGN 4.1) or
+the game is played on the grid's cells (``NeuroConfig.outside_in_game=False``). Per update
+the trainer logs ``picnn_env_grad`` / ``picnn_task_grad``, the norms of the two surrogates'
+gradients restricted to the PICNN; the last rollout gives the fraction of (step, target)
+pairs whose true cell is the outside cell. Writes
 ``benchmarks/results/neuro_task_gradient.json`` and ``.md``. Usage::
 
-    OMP_NUM_THREADS=1 python benchmarks/neuro_task_gradient.py [--updates 4]
+    OMP_NUM_THREADS=1 python benchmarks/neuro_task_gradient.py [--updates 8]
     OMP_NUM_THREADS=1 python benchmarks/neuro_task_gradient.py --tasks smon --arms 2 \
         --updates 16 --out benchmarks/results/neuro_task_gradient_long.json
 """
@@ -63,14 +64,15 @@ def _all_variables_init(self: Any, library: Any, n: int, n_rows: int, n_aux: int
     self.belief_rows = [self._belief_constraint(s) for s in self.sets]
 
 
-#: (name, smoothing, E, cell)
-ARMS = (("all_variables, E=3 cell=1", "all_variables", 3, 1),
-        ("plan_only, E=3 cell=1", "plan_only", 3, 1),
-        ("plan_only, E=5 cell=3", "plan_only", 5, 3),
-        ("plan_only, E=3 cell=5", "plan_only", 3, 5))
+#: (name, smoothing, E, cell, outside cell in the game)
+ARMS = (("all_variables, E=3 cell=1", "all_variables", 3, 1, True),
+        ("plan_only, E=3 cell=1", "plan_only", 3, 1, True),
+        ("plan_only, E=5 cell=3", "plan_only", 5, 3, True),
+        ("plan_only, E=3 cell=1, in-grid game", "plan_only", 3, 1, False),
+        ("plan_only, E=5 cell=3, in-grid game", "plan_only", 5, 3, False))
 
 
-def run(smoothing: str, E: int, cell: int, task: str, updates: int, seed: int
+def run(smoothing: str, E: int, cell: int, outside: bool, task: str, updates: int, seed: int
         ) -> tuple[list[dict[str, float]], float]:
     planner_mod._Game.__init__ = (_PLAN_ONLY_INIT if smoothing == "plan_only"
                                   else _all_variables_init)
@@ -80,7 +82,8 @@ def run(smoothing: str, E: int, cell: int, task: str, updates: int, seed: int
                                                       "privileged_info": True})
     env = make()
     torch.manual_seed(seed)
-    nc = NeuroConfig(E=E, cell=cell, **({"success_radius": 0} if cell > 1 else {}))
+    nc = NeuroConfig(E=E, cell=cell, outside_in_game=outside,
+                     **({"success_radius": 0} if cell > 1 else {}))
     pol = NeuroPolicy(env.observation_space, 4, PolicyConfig(), nc)
     tr = NeuroTrainer(make, pol, PPOConfig(num_envs=8, rollout_len=32), seed=seed,
                       total_updates=updates)
@@ -99,7 +102,7 @@ def run(smoothing: str, E: int, cell: int, task: str, updates: int, seed: int
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--updates", type=int, default=4)
+    p.add_argument("--updates", type=int, default=8)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--tasks", default="smon,umon")
     p.add_argument("--arms", default=",".join(str(i) for i in range(len(ARMS))),
@@ -113,8 +116,8 @@ def main(argv: list[str] | None = None) -> int:
              "|---|---|---|---|---|---|---|"]
     arms = [ARMS[int(i)] for i in a.arms.split(",")]
     for task in a.tasks.split(","):
-        for arm, smoothing, E, cell in arms:
-            rows, outside = run(smoothing, E, cell, task, a.updates, a.seed)
+        for arm, smoothing, E, cell, in_game in arms:
+            rows, outside = run(smoothing, E, cell, in_game, task, a.updates, a.seed)
             out[f"{task}/{arm}"] = {"rows": rows, "outside_fraction": outside}
             later = rows[1:] or rows  # the first rollout acts with q = inf (no past pairs yet)
             med = {k: statistics.median(r.get(k, float("nan")) for r in later)

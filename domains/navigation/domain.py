@@ -48,8 +48,9 @@ EVAL_SPLITS = ("train", "val", "test", "test_family")
 EVAL_ONLY = ("seeds", "eval_splits", "eval_episodes", "eval_deterministic", "render")
 #: config keys of the NeuRO agent only (not part of a baseline run's training meta, so the
 #: baselines' existing run folders still resume)
-NEURO_KEYS = ("task_weight", "alpha", "plan_E", "plan_tau", "plan_every", "plan_temperature",
-              "planner", "aggregator", "act_planner", "ablation")
+NEURO_KEYS = ("task_weight", "alpha", "plan_E", "plan_cell", "plan_tau", "plan_every",
+              "plan_temperature", "plan_outside", "planner", "aggregator", "act_planner",
+              "ablation")
 
 
 @dataclass(frozen=True)
@@ -121,13 +122,20 @@ class NavigationConfig:
     alpha: float = 0.1
     """NeuRO only: miscoverage of the conformal target sets."""
     plan_E: int = 3
-    """NeuRO only: side of the egocentric planning grid (planning cells, ≤ crop_size)."""
+    """NeuRO only: side of the egocentric planning grid (planning cells; plan_E · plan_cell ≤
+    crop_size)."""
+    plan_cell: int = 1
+    """NeuRO only: env cells per planning cell (odd); FOUND's success radius is 1 planning cell
+    for plan_cell = 1, else the agent's own planning cell."""
     plan_tau: int = 4
     """NeuRO only: planning horizon (moves per path)."""
     plan_every: int = 1
     """NeuRO only: run the planner every k steps of an episode (the network's policy between)."""
     plan_temperature: float = 0.1
     """NeuRO only: smoothing of the planner LP on the PPO gradient path (> 0)."""
+    plan_outside: bool = True
+    """NeuRO only: nature may put a target on the never-detected outside cell (DESIGN 4.1);
+    false: the game is played on the grid's cells (see NeuroConfig.outside_in_game)."""
     planner: Literal["auto", "u_mon", "s_mon_star", "s_mon_sharp"] = "auto"
     """NeuRO only: planner variant (auto: S-MON* for smon, U-MON* for umon)."""
     aggregator: Literal["gvm", "weighted"] = "gvm"
@@ -206,6 +214,13 @@ class NavigationConfig:
                     f"config key 'plan_E' must be an int in [1, crop_size = {self.crop_size}], "
                     f"got {self.plan_E!r}"
                 )
+            if not (isinstance(self.plan_cell, int) and self.plan_cell >= 1
+                    and self.plan_E * self.plan_cell <= self.crop_size):
+                raise ValueError(
+                    f"config key 'plan_cell' must be an int >= 1 with plan_E * plan_cell <= "
+                    f"crop_size = {self.crop_size}, got {self.plan_cell!r} (plan_E = "
+                    f"{self.plan_E})"
+                )
             try:
                 self.neuro()
             except ValueError as exc:
@@ -236,6 +251,9 @@ class NavigationConfig:
             task_weight=float(self.task_weight),
             alpha=float(self.alpha),
             E=self.plan_E,
+            cell=self.plan_cell,
+            success_radius=1 if self.plan_cell == 1 else 0,
+            outside_in_game=bool(self.plan_outside),
             tau=self.plan_tau,
             plan_every=self.plan_every,
             temperature=float(self.plan_temperature),

@@ -70,6 +70,12 @@ class NeuroConfig:
     :class:`~tbro_domains.navigation.planner.NominalPlanner`, entropic smoothing ρ on the
     gradient path) with the same FOUND rule; ``"eto"`` (estimate-then-optimize) stops the task
     gradient at the planner, so the PICNN learns from its prediction loss only.
+    ``outside_in_game`` (DESIGN 4.1: True) lets nature put mass on the never-detected outside
+    cell; False plans against the worst case among the grid's cells (the set intersected with
+    ``m_outside = 0``, i.e. conditioned on the target being in the grid). Whenever the outside
+    vertex is in a target's set, nature puts all its mass there, every plan has the same value,
+    and the task gradient to the PICNN is exactly zero (``benchmarks/results/
+    neuro_task_gradient.md``).
     """
 
     task_weight: float = 0.2
@@ -95,6 +101,7 @@ class NeuroConfig:
     detach_features: bool = False
     act_smoothed: bool = True
     ablation: str = "none"
+    outside_in_game: bool = True
 
     def __post_init__(self) -> None:
         tw = self.task_weight
@@ -125,6 +132,9 @@ class NeuroConfig:
             raise ValueError(f"NeuroConfig.weights must be two positive numbers (environment, "
                              f"task), got {self.weights!r}")
         object.__setattr__(self, "weights", tuple(float(x) for x in w))
+        if not isinstance(self.outside_in_game, bool):
+            raise ValueError(f"NeuroConfig.outside_in_game must be a bool, got "
+                             f"{self.outside_in_game!r}")
         if self.ablation not in ABLATIONS:
             raise ValueError(f"NeuroConfig.ablation must be one of {list(ABLATIONS)}, got "
                              f"{self.ablation!r}")
@@ -199,10 +209,12 @@ def target_slots(goal: Tensor, n_slots: int) -> Tensor:
     return torch.where(cats < k, cats, torch.full_like(cats, -1))
 
 
-def clamp_threshold(q: float, scores: Tensor, margin: float = 1e-4) -> Tensor:
+def clamp_threshold(q: float, scores: Tensor, margin: float = 1e-4,
+                    lower_cells: int | None = None) -> Tensor:
     """Per target ``clamp(q, min_v g + δ, max_v g)`` over its cell scores (n, V) (see the
-    module docstring); differentiable in the scores."""
-    lo = scores.min(1).values
+    module docstring); differentiable in the scores. ``lower_cells`` takes the minimum over the
+    first that many cells only (the grid's cells, when the outside cell is not in the game)."""
+    lo = (scores if lower_cells is None else scores[:, :lower_cells]).min(1).values
     hi = scores.max(1).values
     qt = torch.full_like(lo, q)
     return torch.maximum(torch.minimum(qt, hi), lo + margin * (1 + lo.abs()))
@@ -222,7 +234,18 @@ def make_planner(neuro: NeuroConfig, picnn: tbro.PICNN, task: str,
                               **kw)
     if smooth:
         kw.update(backend="qp", temperature=neuro.temperature)
-    return SearchPlanner.from_picnn(neuro.library(), picnn, **kw)
+    planner = SearchPlanner.from_picnn(neuro.library(), picnn, **kw)
+    if not neuro.outside_in_game:  # one more lift row: m_outside ≤ 0 (see exclude_outside)
+        planner = SearchPlanner(neuro.library(), planner.n_rows + 1, planner.n_aux, **kw)
+    return planner
+
+
+def exclude_outside(A: Tensor, b: Tensor, n_cells: int) -> tuple[Tensor, Tensor]:
+    """The lift ``(A (N, r, V + aux), b (N, r))`` with the row ``m_outside ≤ 0`` appended (the
+    outside cell is the last of the ``V = n_cells`` location coordinates)."""
+    row = A.new_zeros(A.shape[0], 1, A.shape[2])
+    row[:, 0, n_cells - 1] = 1.0
+    return torch.cat([A, row], 1), torch.cat([b, b.new_zeros(b.shape[0], 1)], 1)
 
 
 @dataclass
@@ -269,9 +292,13 @@ def plan_steps(policy: NeuroPolicy, planner: SearchPlanner | NominalPlanner, fea
             if isinstance(planner, NominalPlanner):
                 plan: Plan = planner(nominal, blocked[idx].double())
             else:
-                lift = policy.picnn.lift(x, clamp_threshold(q, G))
-                A = lift.A.view(len(idx), nv, *lift.A.shape[1:]).double()
-                b = lift.b.view(len(idx), nv, -1).double()
+                inner = None if policy.neuro.outside_in_game else V - 1
+                lift = policy.picnn.lift(x, clamp_threshold(q, G, lower_cells=inner))
+                A_, b_ = lift.A, lift.b
+                if inner is not None:
+                    A_, b_ = exclude_outside(A_, b_, V)
+                A = A_.view(len(idx), nv, *A_.shape[1:]).double()
+                b = b_.view(len(idx), nv, -1).double()
                 plan = planner(A, b, blocked[idx].double(), nominal.detach())
         probs = torch.nan_to_num(plan.action_probs(pi_net[idx].double())).to(pi_net.dtype)
         good = plan.ok

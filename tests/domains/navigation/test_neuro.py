@@ -247,3 +247,50 @@ def test_target_slots_and_config_errors():
     with pytest.raises(ValueError, match="privileged_info"):
         NeuroTrainer(factory(privileged=False), neuro_policy(NeuroConfig()),
                      PPOConfig(num_envs=2, rollout_len=4, num_minibatches=1), 0, 1)
+
+
+@pytest.mark.parametrize("task", ["smon", "umon"])
+def test_with_the_outside_vertex_in_the_set_only_the_in_grid_game_reaches_the_picnn(task):
+    """A set that holds the never-detected outside vertex: nature puts the target there, every
+    plan has the same value and the task gradient to the PICNN is zero (DESIGN 4.1's game);
+    ``outside_in_game=False`` plays on the grid's cells (m_outside = 0) and the gradient is
+    there, with nature's worst case off the outside cell."""
+    n_slots = 2 if task == "umon" else 1
+    # seed 9: the outside cell has the lowest score (the likeliest cell, as in training, where
+    # the true cell is mostly outside a 3 × 3 grid)
+    pol, feats, cats, blocked, pi_net, _ = tiny_instance(n_slots, M=1, seed=9)
+    with torch.no_grad():
+        G = pol.cell_scores(pol.target_features(feats, cats))
+    q = float(G[:, -1].max()) + 1e-3  # every target's outside vertex is in its set
+    assert q < float(G.max(1).values.min())  # ... and no set is the whole simplex
+    assert bool((G.argmin(1) == G.shape[1] - 1).all())
+    planned = torch.ones(1, dtype=torch.bool)
+    actions = torch.tensor([1])
+    norms = {}
+    for inside in (True, False):
+        pol.neuro = NeuroConfig(picnn_hidden=4, temperature=0.1, outside_in_game=inside)
+        planner = make_planner(pol.neuro, pol.picnn, task, smooth=True)
+        tp = plan_steps(pol, planner, feats, cats, blocked, pi_net, q)
+        assert bool(tp.ok.all())
+        obj = mixture_log_prob(pi_net.log(), tp.pi_task, 0.4, planned, actions).sum() \
+            + tp.value.sum()
+        grads = torch.autograd.grad(obj, list(pol.picnn.parameters()), allow_unused=True)
+        norms[inside] = sum(float(g.norm() ** 2) for g in grads if g is not None) ** 0.5
+        outside_mass = tp.beliefs[..., -1].nan_to_num()
+        if inside:
+            assert float(outside_mass.min()) > 0.95  # nature hides every target outside
+        else:
+            assert float(outside_mass.max()) < 1e-4
+    assert norms[True] < 1e-7 and norms[False] > 1e-3, norms
+
+
+def test_outside_in_game_must_be_a_bool_and_is_a_config_key():
+    with pytest.raises(ValueError, match="outside_in_game"):
+        NeuroConfig(outside_in_game=1)
+    from tbro_domains.navigation.domain import NavigationConfig
+
+    cfg = NavigationConfig(agent="neuro", plan_E=5, plan_cell=3, plan_outside=False)
+    nc = cfg.neuro()
+    assert (nc.E, nc.cell, nc.success_radius, nc.outside_in_game) == (5, 3, 0, False)
+    with pytest.raises(ValueError, match="plan_cell"):
+        NavigationConfig(agent="neuro", plan_E=5, plan_cell=5)
