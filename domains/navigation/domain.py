@@ -133,9 +133,9 @@ class NavigationConfig:
     """NeuRO only: run the planner every k steps of an episode (the network's policy between)."""
     plan_temperature: float = 0.1
     """NeuRO only: smoothing of the planner LP on the PPO gradient path (> 0)."""
-    plan_outside: bool = True
-    """NeuRO only: nature may put a target on the never-detected outside cell (DESIGN 4.1);
-    false: the game is played on the grid's cells (see NeuroConfig.outside_in_game)."""
+    plan_outside: bool = False
+    """NeuRO only: true lets nature put a target on the never-detected outside cell (DESIGN
+    4.1); false (default) plays the game on the grid's cells (NeuroConfig.outside_in_game)."""
     planner: Literal["auto", "u_mon", "s_mon_star", "s_mon_sharp"] = "auto"
     """NeuRO only: planner variant (auto: S-MON* for smon, U-MON* for umon)."""
     aggregator: Literal["gvm", "weighted"] = "gvm"

@@ -70,12 +70,14 @@ class NeuroConfig:
     :class:`~tbro_domains.navigation.planner.NominalPlanner`, entropic smoothing ρ on the
     gradient path) with the same FOUND rule; ``"eto"`` (estimate-then-optimize) stops the task
     gradient at the planner, so the PICNN learns from its prediction loss only.
-    ``outside_in_game`` (DESIGN 4.1: True) lets nature put mass on the never-detected outside
-    cell; False plans against the worst case among the grid's cells (the set intersected with
-    ``m_outside = 0``, i.e. conditioned on the target being in the grid). Whenever the outside
-    vertex is in a target's set, nature puts all its mass there, every plan has the same value,
-    and the task gradient to the PICNN is exactly zero (``benchmarks/results/
-    neuro_task_gradient.md``).
+    ``outside_in_game`` True (DESIGN 4.1) lets nature put mass on the never-detected outside
+    cell; False (the default) plays the game on the grid's cells: the set intersected with
+    ``m_outside = 0``, i.e. the worst case given that the target is in the grid (the
+    calibration, the prediction loss and the FOUND rule still see all ``V`` cells). With the
+    outside cell in the game, whenever its vertex is in a target's set (most steps: the true
+    cell is outside in 84-98 % of them on the 3 × 3 grid) nature puts all its mass there, every
+    plan has the same value and the task gradient to the PICNN is zero (~1e-12 measured in
+    training, against ~0.1 for the in-grid game: ``benchmarks/results/neuro_task_gradient.md``).
     """
 
     task_weight: float = 0.2
@@ -101,7 +103,7 @@ class NeuroConfig:
     detach_features: bool = False
     act_smoothed: bool = True
     ablation: str = "none"
-    outside_in_game: bool = True
+    outside_in_game: bool = False
 
     def __post_init__(self) -> None:
         tw = self.task_weight

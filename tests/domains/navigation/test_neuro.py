@@ -79,7 +79,9 @@ def test_mixture_is_a_distribution(n_slots):
 
 
 def test_log_probability_gradient_reaches_the_picnn_and_matches_finite_differences():
-    pol, feats, cats, blocked, pi_net, q = tiny_instance(1, M=2)
+    # seed 5: nature's worst cell is cut off by the set, so its boundary (the PICNN) binds; where
+    # the worst vertex is inside the set (seed 3), the gradient is zero, and rightly so
+    pol, feats, cats, blocked, pi_net, q = tiny_instance(1, M=2, seed=5)
     planner = make_planner(pol.neuro, pol.picnn, "smon", smooth=True)
     actions = torch.tensor([1, 2])
     planned = torch.ones(2, dtype=torch.bool)
