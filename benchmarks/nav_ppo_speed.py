@@ -17,7 +17,9 @@ hits all of them alike, and each setup's ratio to ``before`` is measured in the 
 - ``+epochs``: and MultiON's 2 epochs x 4 minibatches (same 8 gradient steps, half the passes);
 - ``after``: and 16 envs x 64 steps (twice the batch per policy step while collecting) = the
   defaults of ``PPOConfig`` / ``PolicyConfig``, 1 thread;
-- ``after+2threads``: the same with ``update_threads=2`` (only useful on an idle machine).
+- ``after+2threads``: the same with ``update_threads=2`` (only useful on an idle machine);
+- ``after_oldenc``: ``after`` with the encoder strides of ``before`` (not in the default run's
+  chain: ``--setups before,after,after_oldenc``).
 
 The 1-minute load average is recorded (the machine is shared: with a load above the core count
 the absolute numbers are lower bounds; the ratios are what this benchmark is for). Whether the
@@ -54,6 +56,9 @@ SETUPS: dict[str, tuple[dict[str, Any], dict[str, Any], dict[str, Any]]] = {
     "+epochs": ({"num_envs": 8, "rollout_len": 128}, {}, {}),
     "after": ({}, {}, {}),
     "after+2threads": ({"update_threads": 2}, {}, {}),
+    # the after setup with the before setup's encoder strides: what equal learning per frame
+    # costs (benchmarks/nav_ppo_learning.py: the strides are what the learning lost)
+    "after_oldenc": ({}, {"visual_strides": (2, 2, 1), "map_strides": (1, 2, 2)}, {}),
 }
 
 
