@@ -19,7 +19,7 @@ solve per member of
 ``∂L/∂A = −(z uᵀ + v xᵀ)`` and ``∂L/∂b = v``, exact wherever strict complementarity holds. The
 system is regularised by ``diag(δ, −δ)`` and refined against the exact matrix; members whose
 system stays singular and inconsistent (a degenerate vertex) are listed in
-:attr:`DenseBackend.last_backward_notes`.
+``DenseBackend.last_backward_notes``.
 
 When to use it: small and medium dense problems in large batches, and any problem on a GPU.
 For large sparse problems the ``"qp"`` backend's sparse solvers scale better
