@@ -1,0 +1,212 @@
+"""A first NeuRO-vs-baseline measurement at a small budget, with the decisive ablations.
+
+Issue 12's experiments need NeuRO at the baselines' frame budget (millions of frames); at its
+speed on this 2-core machine (20 frames/s planning every step, ~80-100 with ``plan_every=4``)
+that is days per run. This pilot trains every arm on the cheapest setting on which the
+OracleEgoMap baseline learns (S-MON, m = 1, 11x11 houses, 20 training layouts, lr 1e-3
+constant: ``nav_ppo_learning.py``'s ``after`` setup, which reaches training Success 0.4-0.6 at
+100k frames and 0.9 at 180-200k) for ``--frames`` frames, then evaluates on unseen ``test``
+layouts and on the held-out ``test_family`` (BSP). Arms, otherwise identical (same seeds, same
+network, PPO defaults):
+
+- ``oracleegomap``: the baseline (plain PPO on the network's policy);
+- ``neuro``: NeuRO (``NeuroConfig`` defaults: λ_b = 0.2, α = 0.1, (E, τ) = (3, 4), GVM) with the
+  planner every ``--plan-every`` steps (π_net on the others);
+- ``nominal_planner``: the same agent planning against the point forecast (no set), same FOUND
+  rule: what the planner's structure adds without robustness;
+- ``eto``: the PICNN trained by its prediction loss only (no task gradient through the
+  planner): what training the sets for the task adds.
+
+The seed varies the network initialisation, the env episodes and the action sampling; every
+arm sees the same seeds. Cells are resumable (``<out stem>_run/<arm>_seed<S>/`` checkpoints
+every chunk; a finished cell is skipped); rows carry commit, code and config hash and versions,
+and the script refuses to add rows of other code to the CSV. Paired (same seed) differences
+against the baseline are in the table.
+
+    OMP_NUM_THREADS=1 python benchmarks/neuro_pilot.py --seeds 0          # 4 arms, 100k frames
+    python benchmarks/neuro_pilot.py --table-only
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from tbro.io import atomic_write_csv, atomic_write_text
+from tbro.provenance import provenance
+from tbro_domains.navigation.agents import PolicyConfig, PPOConfig
+from tbro_domains.navigation.agents.neuro import NeuroConfig
+from tbro_domains.navigation.train import METRICS, evaluate_splits, make_env_factory, train_seed
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from nav_ppo_learning import curve_points, read_rows  # noqa: E402
+
+RESULTS = Path(__file__).resolve().parent / "results"
+#: arm -> (agent, NeuroConfig overrides or None for the baseline)
+ARMS: dict[str, tuple[str, dict[str, Any] | None]] = {
+    "oracleegomap": ("oracleegomap", None),
+    "neuro": ("neuro", {}),
+    "nominal_planner": ("neuro", {"ablation": "nominal_planner"}),
+    "eto": ("neuro", {"ablation": "eto"}),
+}
+SPLITS = ("test", "test_family")
+NEURO_LOG = ("coverage", "calib_q", "picnn_task_grad", "picnn_env_grad", "sets_informative")
+
+
+def setting(args: argparse.Namespace) -> dict[str, Any]:
+    """Everything fixed across cells (the config hash covers it plus the arm)."""
+    return {"task": args.task, "m": args.m, "k": args.k, "frames": args.frames,
+            "size": args.size, "n_train_layouts": args.n_train_layouts,
+            "layout_family": args.layout_family, "max_steps": args.max_steps, "lr": args.lr,
+            "plan_every": args.plan_every, "eval_episodes": args.eval_episodes}
+
+
+def run_cell(arm: str, seed: int, args: argparse.Namespace) -> tuple[dict, list[dict]]:
+    agent, overrides = ARMS[arm]
+    env_args = dict(m=args.m, k=args.k, max_steps=args.max_steps, crop_size=15,
+                    env_kwargs={"size": args.size, "n_train_layouts": args.n_train_layouts,
+                                "layout_family": args.layout_family})
+    make_train = make_env_factory(agent, args.task, split="train", **env_args)
+    ppo = PPOConfig(lr=args.lr, linear_decay=False)
+    neuro = (None if overrides is None
+             else NeuroConfig(plan_every=args.plan_every, **overrides))
+    cfg = {**setting(args), "arm": arm, "neuro": overrides}
+    run_dir = args.out.with_name(args.out.stem + "_run") / f"{arm}_seed{seed}"
+    t0 = time.perf_counter()
+    policy, curve = train_seed(agent, make_train, PolicyConfig(), ppo, args.frames, seed,
+                               run_dir=run_dir, meta=cfg, neuro=neuro)
+    train_s = time.perf_counter() - t0
+    factories = {s: make_env_factory(agent, args.task, split=s, **env_args) for s in SPLITS}
+    t0 = time.perf_counter()
+    _, summary = evaluate_splits(policy, factories, args.eval_episodes, seed=1000 + seed)
+    row: dict[str, Any] = {"arm": arm, "seed": seed, "frames": curve[-1]["frames"],
+                           "train_s": round(train_s, 1),
+                           "eval_s": round(time.perf_counter() - t0, 1),
+                           "median_update_fps": round(float(np.median([r["fps"] for r in curve])),
+                                                      1)}
+    for split, s in summary.items():
+        for k in METRICS:
+            row[f"{split}_{k}"] = round(s[f"{k}_mean"], 4)
+    last = curve[-10:]
+    for k in NEURO_LOG:
+        vals = [r[k] for r in last if k in r]
+        row[f"last10_{k}"] = float(np.median(vals)) if vals else float("nan")
+    row.update(provenance(cfg))
+    keep = ("update", "frames", "episodes", "ep_success", "ep_progress", "ep_return", "fps")
+    rows = [{"arm": arm, "seed": seed, **{k: r.get(k, float("nan")) for k in keep}}
+            for r in curve]
+    return row, rows
+
+
+def report(args: argparse.Namespace) -> str:
+    rows = read_rows(args.out)
+    curves = read_rows(args.out.with_name(args.out.stem + "_curves.csv"))
+    base = {int(r["seed"]): r for r in rows if r["arm"] == "oracleegomap"}
+    lines = ["| split | arm | seeds | frames/s (median update) | Success | SPL | Progress | "
+             "PPL | Success − OracleEgoMap, same seed | coverage (last 10 updates) |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
+    for split in SPLITS:
+        for arm in ARMS:
+            rs = [r for r in rows if r["arm"] == arm]
+            if not rs:
+                continue
+
+            def ms(k: str, rs: list[dict[str, str]] = rs) -> str:
+                v = np.array([float(r[k]) for r in rs])
+                return f"{v.mean():.3f}" + (f" ± {v.std():.3f}" if len(v) > 1 else "")
+
+            diffs = [float(r[f"{split}_success"]) - float(base[int(r["seed"])][f"{split}_success"])
+                     for r in rs if int(r["seed"]) in base and arm != "oracleegomap"]
+            d = ", ".join(f"{x:+.3f}" for x in diffs) if diffs else "—"
+            cov = ms("last10_coverage") if arm != "oracleegomap" else "—"
+            lines.append(f"| {split} | {arm} | {len(rs)} | {ms('median_update_fps')} | "
+                         f"{ms(f'{split}_success')} | {ms(f'{split}_spl')} | "
+                         f"{ms(f'{split}_progress')} | {ms(f'{split}_ppl')} | {d} | {cov} |")
+    s = setting(args)
+    text = (f"NeuRO pilot: {s['task']} m={s['m']} k={s['k']}, {s['size']}x{s['size']} "
+            f"{s['layout_family']} layouts ({s['n_train_layouts']} train), {s['frames']:,} "
+            f"frames, lr {s['lr']:g} constant, max_steps {s['max_steps']}, planner every "
+            f"{s['plan_every']} steps, {s['eval_episodes']} eval episodes per split (sampled "
+            "actions); mean ± std over seeds; per-seed differences in Success against the "
+            "baseline of the same seed.\n\n" + "\n".join(lines) + "\n")
+    if rows:
+        text += (f"\ncommit {', '.join(sorted({r['commit'] for r in rows}))}, code_hash "
+                 f"{rows[0]['code_hash']}\n")
+    if curves:
+        from tbro.report import pyplot, save_figure
+
+        plt = pyplot()
+        edges = np.linspace(0, args.frames, 11)
+        mid = 0.5 * (edges[1:] + edges[:-1])
+        fig, ax = plt.subplots(figsize=(6, 3.5))
+        curves_by_arm = [dict(r, setup=r["arm"]) for r in curves]
+        for arm in ARMS:
+            pts = curve_points(curves_by_arm, arm, edges)
+            if not len(pts):
+                continue
+            ax.plot(mid, np.nanmean(pts, axis=0), marker="o", ms=3,
+                    label=f"{arm} ({len(pts)} seeds)")
+        ax.set_xlabel("frames")
+        ax.set_ylabel("training-episode Success")
+        ax.set_title("NeuRO pilot: S-MON m=1, 11x11 houses")
+        ax.legend()
+        fig.tight_layout()
+        save_figure(fig, args.out.with_suffix(".png"))
+    return text
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    p.add_argument("--arms", default=",".join(ARMS))
+    p.add_argument("--seeds", default="0")
+    p.add_argument("--task", default="smon")
+    p.add_argument("--m", type=int, default=1)
+    p.add_argument("--k", type=int, default=8)
+    p.add_argument("--frames", type=int, default=100_000)
+    p.add_argument("--size", type=int, default=11)
+    p.add_argument("--n-train-layouts", type=int, default=20)
+    p.add_argument("--layout-family", default="house")
+    p.add_argument("--max-steps", type=int, default=200)
+    p.add_argument("--lr", type=float, default=1e-3)
+    p.add_argument("--plan-every", type=int, default=4)
+    p.add_argument("--eval-episodes", type=int, default=100)
+    p.add_argument("--out", type=Path, default=RESULTS / "neuro_pilot.csv")
+    p.add_argument("--table-only", action="store_true")
+    args = p.parse_args()
+    unknown = set(args.arms.split(",")) - set(ARMS)
+    if unknown:
+        raise SystemExit(f"--arms: unknown {sorted(unknown)}; choose from {list(ARMS)}")
+    torch.set_num_threads(1)
+    curves_path = args.out.with_name(args.out.stem + "_curves.csv")
+    if not args.table_only:
+        for seed in [int(s) for s in args.seeds.split(",")]:
+            for arm in args.arms.split(","):
+                rows = read_rows(args.out)
+                codes = {r["code_hash"] for r in rows}
+                code = provenance()["code_hash"]
+                if codes - {code}:
+                    raise SystemExit(f"{args.out} holds rows of other code ({sorted(codes)}, "
+                                     f"this is {code}): use a new --out")
+                if any(r["arm"] == arm and int(r["seed"]) == seed for r in rows):
+                    print(f"skip {arm} seed {seed} (done)", flush=True)
+                    continue
+                row, curve = run_cell(arm, seed, args)
+                atomic_write_csv(curves_path, read_rows(curves_path) + curve)
+                atomic_write_csv(args.out, read_rows(args.out) + [row])
+                print(f"{arm} seed {seed}: test success {row['test_success']:.3f} "
+                      f"test_family {row['test_family_success']:.3f} ({row['train_s']} s, "
+                      f"{row['median_update_fps']} frames/s)", flush=True)
+                atomic_write_text(args.out.with_suffix(".md"), report(args))
+    text = report(args)
+    atomic_write_text(args.out.with_suffix(".md"), text)
+    print(text)
+
+
+if __name__ == "__main__":
+    main()
