@@ -7,8 +7,9 @@ skipped when the script is rerun, on the chosen executor (``--executor process -
 two cells at a time). The finished rows are then published to
 ``benchmarks/results/storage_benchmark.csv`` (``..._shuffle.csv`` for the no-shift variant) with
 their wall time, and the summary table (``storage_benchmark_summary.md`` / ``.csv``, mean ± std
-over seeds) and the plot of task loss against alpha (``storage_benchmark_task_loss_vs_alpha.png``)
-are rewritten. E2E fine-tunes a copy of the cell's ETO model with calibration inside the loop.
+over seeds) and the plots of task loss and of coverage against alpha
+(``storage_benchmark_task_loss_vs_alpha.png``, ``..._coverage_vs_alpha.png``) are rewritten.
+E2E fine-tunes a copy of the cell's ETO model with calibration inside the loop.
 
     python benchmarks/storage_benchmark.py                    # full protocol, shifted test split
     python benchmarks/storage_benchmark.py --shuffle          # random test split (no shift)

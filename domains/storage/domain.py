@@ -318,10 +318,40 @@ def plot_task_loss_vs_alpha(summary: pd.DataFrame, path: Path) -> None:
     save_figure(fig, path)
 
 
+def plot_coverage_vs_alpha(summary: pd.DataFrame, path: Path) -> bool:
+    """Test coverage (mean ± std over seeds) against α for the methods that have a set — split
+    conformal (ETO, E2E) and online recalibration (ETO online) — with the target 1 − α.
+    Returns False (and writes nothing) when no row has a coverage."""
+    rows = summary[summary["coverage_mean"].notna()] if "coverage_mean" in summary else summary[:0]
+    if rows.empty:
+        return False
+    plt = pyplot()
+    colors = {k: f"C{i}" for i, k in enumerate(SET_KINDS)}
+    styles = {"eto": ("--", "s"), "eto_online": (":", "^"), "e2e": ("-", "o")}
+    fig, ax = plt.subplots(figsize=(6.5, 4.2))
+    for (kind, method), g in rows.groupby(["set", "method"], sort=True):
+        g = g.sort_values("alpha")
+        ls, mk = styles.get(method, ("-.", "x"))
+        ax.errorbar(g["alpha"], g["coverage_mean"], yerr=g["coverage_std"].fillna(0.0), ls=ls,
+                    marker=mk, capsize=3, color=colors.get(kind), label=f"{method} {kind}")
+    grid = np.linspace(float(rows["alpha"].min()), float(rows["alpha"].max()), 50)
+    ax.plot(grid, 1 - grid, color="k", lw=0.8, label="target 1 − α")
+    ax.set_xlabel("α (miscoverage)")
+    ax.set_ylabel("test coverage")
+    ax.set_title("PJM storage: coverage vs α (split conformal vs online)")
+    ax.legend(fontsize=7, ncol=2)
+    fig.tight_layout()
+    save_figure(fig, path)
+    return True
+
+
 def write_storage_report(results: pd.DataFrame, table_path: Path, plot_path: Path) -> None:
-    """Summary table (markdown + CSV beside it) and the task-loss-vs-α plot."""
+    """Summary table (markdown + CSV beside it), the task-loss-vs-α plot and, beside it, the
+    coverage-vs-α plot (``task_loss`` in the plot's name replaced by ``coverage``)."""
     summary = summarize_storage(results)
     tbro.io.atomic_write_text(table_path, format_storage_table(summary) + "\n")
     tbro.io.atomic_write_csv(table_path.with_suffix(".csv"), summary)
     if not summary.empty:
         plot_task_loss_vs_alpha(summary, plot_path)
+        plot_coverage_vs_alpha(
+            summary, plot_path.with_name(plot_path.name.replace("task_loss", "coverage")))

@@ -99,7 +99,7 @@ def test_quick_preset_end_to_end(tmp_path: Path) -> None:
         e2e = res[(res["method"] == "e2e") & (res["set"] == kind)]
         assert e2e["extra_val_task_loss"].iloc[0] == pytest.approx(hist["val"].min(), rel=1e-9)
     for name in ("summary.md", "storage_summary.md", "storage_summary.csv",
-                 "task_loss_vs_alpha.png"):
+                 "task_loss_vs_alpha.png", "coverage_vs_alpha.png"):
         assert (tmp_path / name).stat().st_size > 0
     assert "picnn" in (tmp_path / "storage_summary.md").read_text()
     assert len(out["summary"]) == 10
@@ -173,3 +173,20 @@ def test_validation_metrics_read_only_validation_and_calibration_days() -> None:
     box = dom.validation_metrics("box", dom.make_predictor("box", splits), splits, 0.1,
                                  dom.task(splits))
     assert set(box) == {"val_task_loss", "val_coverage", "val_q"}
+
+
+def test_coverage_plot_only_for_methods_with_a_set(tmp_path: Path) -> None:
+    from tbro_domains.storage.domain import plot_coverage_vs_alpha, summarize_storage
+
+    base = {"set": "box", "seed": 0, "task_loss": -20.0, "extra_perfect_foresight": -30.0,
+            "mse": 1.0, "extra_price_rmse": 1.0, "extra_q_guard_frac": 0.0,
+            "extra_bound_hit_frac": 0.0}
+    no_set = pd.DataFrame([{**base, "method": m, "alpha": a, "coverage": math.nan}
+                           for m in ("nominal", "oracle") for a in (0.1, 0.2)])
+    assert not plot_coverage_vs_alpha(summarize_storage(no_set), tmp_path / "none.png")
+    assert not (tmp_path / "none.png").exists()
+    with_set = pd.concat([no_set, pd.DataFrame(
+        [{**base, "method": m, "alpha": a, "coverage": 1 - a}
+         for m in ("eto", "eto_online") for a in (0.1, 0.2)])])
+    assert plot_coverage_vs_alpha(summarize_storage(with_set), tmp_path / "cov.png")
+    assert (tmp_path / "cov.png").stat().st_size > 0
