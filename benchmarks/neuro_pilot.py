@@ -12,6 +12,8 @@ network, PPO defaults):
 - ``oracleegomap``: the baseline (plain PPO on the network's policy);
 - ``neuro``: NeuRO (``NeuroConfig`` defaults: λ_b = 0.2, α = 0.1, (E, τ) = (3, 4), GVM) with the
   planner every ``--plan-every`` steps (π_net on the others);
+- ``neuro_weighted``: the same with the fixed weighted sum of the two surrogates (0.8 env,
+  0.2 task) instead of GVM;
 - ``nominal_planner``: the same agent planning against the point forecast (no set), same FOUND
   rule: what the planner's structure adds without robustness;
 - ``eto``: the PICNN trained by its prediction loss only (no task gradient through the
@@ -23,7 +25,7 @@ every chunk; a finished cell is skipped); rows carry commit, code and config has
 and the script refuses to add rows of other code to the CSV. Paired (same seed) differences
 against the baseline are in the table.
 
-    OMP_NUM_THREADS=1 python benchmarks/neuro_pilot.py --seeds 0          # 4 arms, 100k frames
+    OMP_NUM_THREADS=1 python benchmarks/neuro_pilot.py --seeds 0          # every arm, 100k frames
     python benchmarks/neuro_pilot.py --table-only
 """
 
@@ -52,6 +54,8 @@ RESULTS = Path(__file__).resolve().parent / "results"
 ARMS: dict[str, tuple[str, dict[str, Any] | None]] = {
     "oracleegomap": ("oracleegomap", None),
     "neuro": ("neuro", {}),
+    # the same agent with the fixed weighted sum (0.8 env, 0.2 task) instead of GVM
+    "neuro_weighted": ("neuro", {"aggregator": "weighted"}),
     "nominal_planner": ("neuro", {"ablation": "nominal_planner"}),
     "eto": ("neuro", {"ablation": "eto"}),
 }
