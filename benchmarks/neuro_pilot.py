@@ -13,7 +13,9 @@ network, PPO defaults):
 - ``neuro``: NeuRO (``NeuroConfig`` defaults: λ_b = 0.2, α = 0.1, (E, τ) = (3, 4), GVM) with the
   planner every ``--plan-every`` steps (π_net on the others);
 - ``neuro_weighted``: the same with the fixed weighted sum of the two surrogates (0.8 env,
-  0.2 task) instead of GVM;
+  0.2 task) instead of GVM; ``neuro_env_only``: the environment surrogate alone (task weight
+  1e-6) — the planner still acts in the mixture and its gradient reaches the PICNN through the
+  mixture's log-probability;
 - ``nominal_planner``: the same agent planning against the point forecast (no set), same FOUND
   rule: what the planner's structure adds without robustness;
 - ``eto``: the PICNN trained by its prediction loss only (no task gradient through the
@@ -56,6 +58,9 @@ ARMS: dict[str, tuple[str, dict[str, Any] | None]] = {
     "neuro": ("neuro", {}),
     # the same agent with the fixed weighted sum (0.8 env, 0.2 task) instead of GVM
     "neuro_weighted": ("neuro", {"aggregator": "weighted"}),
+    # ... and with the environment surrogate alone (task stream weight 1e-6): the planner acts
+    # in the mixture and the PICNN still learns through the mixture's log-probability
+    "neuro_env_only": ("neuro", {"aggregator": "weighted", "weights": (1.0, 1e-6)}),
     "nominal_planner": ("neuro", {"ablation": "nominal_planner"}),
     "eto": ("neuro", {"ablation": "eto"}),
 }
