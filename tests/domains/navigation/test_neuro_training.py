@@ -15,6 +15,7 @@ from tbro_domains.navigation.agents import PolicyConfig, PPOConfig
 from tbro_domains.navigation.agents.neuro import NeuroConfig, NeuroPolicy
 from tbro_domains.navigation.agents.neuro_acting import evaluate_neuro
 from tbro_domains.navigation.agents.neuro_trainer import NeuroTrainer
+from tbro_domains.navigation.agents.storage import compute_gae
 from tbro_domains.navigation.train import make_env_factory
 
 torch.set_num_threads(1)
@@ -88,6 +89,43 @@ def test_task_reward_is_potential_based():
                 assert float(r[t, i]) == pytest.approx(-float(phi[t, i]), abs=1e-5)
     assert inside >= 10
     assert float(phi.abs().max()) > 0  # the robust values are not all zero
+
+
+def test_task_return_is_minus_the_potential_so_its_advantage_is_zero_for_any_policy():
+    """The consequence of the telescoping: over every episode that terminates inside the
+    rollout, the discounted task return from step t is exactly ``−Φ(s_t)``, whatever actions
+    follow. So ``V_task^π(s) = −Φ(s)`` for every policy, ``Q_task(s, a) = V_task(s)`` and the
+    task stream's true advantage is zero: on its own value head the potential-based reward
+    carries no signal about the actions (README, "NeuRO pilot")."""
+    limit = 40
+    make = make_env_factory("oracleegomap", "umon", m=2, k=3, split="train", max_steps=limit,
+                            crop_size=7, env_kwargs={"size": 9, "n_train_layouts": 2,
+                                                     "privileged_info": True})
+    torch.manual_seed(0)
+    policy = NeuroPolicy(make().observation_space, 4, SMALL, NeuroConfig(picnn_hidden=8))
+    tr = NeuroTrainer(make, policy, PPOConfig(num_envs=2, rollout_len=96, num_minibatches=1,
+                                              epochs=1), seed=1, total_updates=1)
+    tr._begin_chunk(0)
+    tr.collect()
+    tr.close()
+    st, g = tr.storage, tr.cfg.gamma
+    T, N = st.rewards.shape
+    zeros = torch.zeros(T, N, dtype=torch.float64)
+    _, ret = compute_gae(st.task_rewards.double(), zeros, st.dones.double(),
+                         torch.zeros(N, dtype=torch.float64), g, 1.0)
+    checked = 0
+    for i in range(N):
+        start = 0
+        for t in range(T):
+            if st.dones[t, i] == 1:
+                if t - start + 1 < limit:  # ended by FOUND, not truncated at the step limit
+                    for u in range(start, t + 1):
+                        assert float(ret[u, i]) == pytest.approx(-float(st.potentials[u, i]),
+                                                                 abs=1e-4)
+                        checked += 1
+                start = t + 1
+    assert checked >= 5
+    assert float(st.potentials.abs().max()) > 0
 
 
 def test_resume_from_a_chunk_boundary_is_exact():
