@@ -23,7 +23,7 @@ import numpy as np
 import scipy.sparse as sp
 import torch
 
-from tbro.errors import DPPError, UnsupportedProblemError
+from tbro.errors import DPPError, SolverFailure, UnsupportedProblemError
 
 
 class _SparseMatmul(torch.autograd.Function):
@@ -230,3 +230,14 @@ class CanonicalProblem:
         if p_vals is not None:
             v = v + 0.5 * (p_vals * x[:, self._P_rows_t] * x[:, self._P_cols_t]).sum(1)
         return self.sense * v
+
+
+def canonical_qp(problem: cp.Problem, parameters: Sequence[cp.Parameter],
+                 variables: Sequence[cp.Variable], backend: str) -> CanonicalProblem:
+    """The canonical form of an LP/QP for the QP backends (quadratic objective kept);
+    :class:`~tbro.errors.SolverFailure` naming ``backend`` for a problem with cones."""
+    canon = CanonicalProblem(problem, parameters, variables, quad_obj=True)
+    if not canon.dims.is_qp:
+        raise SolverFailure(f"the {backend!r} backend takes LP/QP problems only; this problem "
+                            "has second-order cones (use backend='conic')")
+    return canon

@@ -39,8 +39,8 @@ import scipy.sparse as sp
 import torch
 from torch import Tensor
 
-from tbro.layers.backend import BackendOutput, LayerBackend, SolverFailure
-from tbro.layers.canonical import CanonicalProblem
+from tbro.layers.backend import BackendOutput, LayerBackend
+from tbro.layers.canonical import canonical_qp
 from tbro.layers.dense_ipm import DEFAULT_MAX_ITER, DEFAULT_TOL, scaled_residuals, solve_qp_batch
 from tbro.layers.residuals import DEFAULT_RESIDUAL_TOL
 
@@ -177,10 +177,7 @@ class DenseBackend(LayerBackend):
                  variables: Sequence[cp.Variable], solver_args: dict[str, Any] | None = None,
                  residual_tol: float = DEFAULT_RESIDUAL_TOL, smoothing: float = 0.0) -> None:
         super().__init__(problem, parameters, variables, solver_args, residual_tol, smoothing)
-        self.canon = CanonicalProblem(problem, parameters, variables, quad_obj=True)
-        if not self.canon.dims.is_qp:
-            raise SolverFailure("the 'dense' backend takes LP/QP problems only; this problem has "
-                                "second-order cones (use backend='conic')")
+        self.canon = canonical_qp(problem, parameters, variables, self.name)
         _check_args(self.solver_args)
         c = self.canon
         self._maps_cpu = {"q": _torch_sparse(c.q_map), "A": _torch_sparse(c.A_map)}

@@ -40,8 +40,8 @@ import qdldl
 import scipy.sparse as sp
 import torch
 
-from tbro.layers.backend import BackendOutput, LayerBackend, SolverFailure
-from tbro.layers.canonical import CanonicalProblem
+from tbro.layers.backend import BackendOutput, LayerBackend
+from tbro.layers.canonical import CanonicalProblem, canonical_qp
 from tbro.layers.residuals import DEFAULT_RESIDUAL_TOL, residuals
 
 DEFAULT_CLARABEL_ARGS: dict[str, Any] = {"tol_gap_abs": 1e-10, "tol_gap_rel": 1e-10,
@@ -346,10 +346,7 @@ class QPBackend(LayerBackend):
                  variables: Sequence[cp.Variable], solver_args: dict[str, Any] | None = None,
                  residual_tol: float = DEFAULT_RESIDUAL_TOL, smoothing: float = 0.0) -> None:
         super().__init__(problem, parameters, variables, solver_args, residual_tol, smoothing)
-        self.canon = CanonicalProblem(problem, parameters, variables, quad_obj=True)
-        if not self.canon.dims.is_qp:
-            raise SolverFailure("the 'qp' backend takes LP/QP problems only; this problem has "
-                                "second-order cones (use backend='conic')")
+        self.canon = canonical_qp(problem, parameters, variables, self.name)
         # LPs (no quadratic term, no smoothing) go to HiGHS when it is installed
         lp = self.canon.P_map is None and not self.smoothing
         self.default_solver = "highs" if lp and "highs" in QP_SOLVERS else QP_SOLVERS[0]
