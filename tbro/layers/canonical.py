@@ -204,6 +204,34 @@ class CanonicalProblem:
             p = sp.csc_matrix((p_vals, self.P_indices, self.P_indptr), shape=(self.n, self.n))
         return p, sp.csc_matrix(a), b
 
+    def dense_matrices(self, p_vals: np.ndarray | None, a_vals: np.ndarray
+                       ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Solver-form ``(P, A', b')`` of one member as dense column-major arrays: the same
+        matrices as :meth:`matrices`, for small problems, where building SciPy matrices costs
+        more than the solve (``benchmarks/results/layer_speed_small_qp.md``)."""
+        if not hasattr(self, "_dense_index"):
+            a_idx = self.A_cols * self.m + self.A_rows  # column-major flat index
+            p_idx = (self.P_cols * self.n + self.P_rows) if self.P_map is not None else None
+            self._dense_index = (a_idx, len(np.unique(a_idx)) == len(a_idx), p_idx,
+                                 p_idx is None or len(np.unique(p_idx)) == len(p_idx))
+        a_idx, a_unique, p_idx, p_unique = self._dense_index
+        a = np.zeros((self.m, self.n), order="F")
+        flat = a.T.reshape(-1)  # a view: a.T is C-contiguous
+        if a_unique:
+            flat[a_idx] = -a_vals[: self._b_start]
+        else:  # repeated entries add up, as in a SciPy matrix
+            np.add.at(flat, a_idx, -a_vals[: self._b_start])
+        b = np.zeros(self.m)
+        b[self.b_rows] = a_vals[self._b_start:]
+        p = np.zeros((self.n, self.n), order="F")
+        if p_vals is not None and p_idx is not None:
+            pflat = p.T.reshape(-1)
+            if p_unique:
+                pflat[p_idx] = p_vals
+            else:
+                np.add.at(pflat, p_idx, p_vals)
+        return p, a, b
+
     def a_value_grad(self, grad_a: sp.spmatrix, grad_b: np.ndarray) -> np.ndarray:
         """Map gradients w.r.t. the solver-form ``A'`` (sparse) and ``b'`` back to the [A|b] values.
 

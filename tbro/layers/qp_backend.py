@@ -23,6 +23,11 @@ singular and inconsistent (a degenerate LP vertex) the member is listed in
 ``last_backward_notes``. (SciPy's SuperLU was tried first and segfaulted on such singular KKT
 systems of the power-grid PICNN layer.)
 
+Small problems (``solver_args["dense"]``, by default when ``m·n ≤`` :data:`DENSE_AUTO_MAX_ENTRIES`)
+skip SciPy: dense arrays from precomputed indices, PIQP's dense interface, and the same
+regularised KKT system factorised by a dense LU (:class:`DenseKKTSystem`); 1.3–1.5× faster on the
+planner's S-MON game (``benchmarks/results/layer_speed_small_qp.md``), slower above the threshold.
+
 ``smoothing = ρ > 0`` adds ``½ρ‖x‖²`` over all canonical variables: an LP's solution map is
 piecewise constant (zero gradients almost everywhere); the smoothed problem has a unique, smooth
 solution that converges to an LP solution as ρ → 0. The value returned is the smoothed one.
@@ -30,6 +35,7 @@ solution that converges to an LP solution as ρ → 0. The value returned is the
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Sequence
 from typing import Any
 
@@ -37,6 +43,7 @@ import clarabel
 import cvxpy as cp
 import numpy as np
 import qdldl
+import scipy.linalg as sla
 import scipy.sparse as sp
 import torch
 
@@ -84,9 +91,10 @@ def clarabel_settings(args: dict[str, Any]) -> clarabel.DefaultSettings:
     return st
 
 
-def piqp_solver(args: dict[str, Any]) -> Any:
-    """A PIQP sparse solver with settings from a dict; an unknown key is an error naming it."""
-    solver = piqp.SparseSolver()
+def piqp_solver(args: dict[str, Any], dense: bool = False) -> Any:
+    """A PIQP solver (sparse, or ``dense``) with settings from a dict; an unknown key is an
+    error naming it."""
+    solver = piqp.DenseSolver() if dense else piqp.SparseSolver()
     for k, v in args.items():
         if k not in _PIQP_NAMES or k.startswith("_"):
             raise ValueError(f"solver_args: unknown PIQP setting {k!r}")
@@ -153,6 +161,21 @@ def split_solver_args(args: dict[str, Any], default: str | None = None
     defaults = {"piqp": DEFAULT_PIQP_ARGS, "clarabel": DEFAULT_CLARABEL_ARGS,
                 "highs": DEFAULT_HIGHS_ARGS}[name]
     return name, {**defaults, **args}
+
+
+DENSE_AUTO_MAX_ENTRIES = 20_000
+"""``solver_args["dense"] = "auto"`` (the default) solves a problem with PIQP's dense interface
+when its constraint matrix has at most this many entries (m·n): there the SciPy assembly of
+every member costs more than the solve (``benchmarks/results/layer_speed_small_qp.md``)."""
+
+
+def pop_dense(args: dict[str, Any]) -> tuple[bool | str, dict[str, Any]]:
+    """``(dense, the other solver_args)``; ``dense`` is True, False or ``"auto"``."""
+    args = dict(args)
+    dense = args.pop("dense", "auto")
+    if dense not in (True, False, "auto"):
+        raise ValueError(f"solver_args: dense must be True, False or 'auto', got {dense!r}")
+    return dense, args
 
 
 def make_settings(name: str, settings: dict[str, Any]) -> Any:
@@ -229,6 +252,62 @@ class KKTSystem:
         return best[:n], best[n:], best_res
 
 
+class DenseKKTSystem:
+    """:class:`KKTSystem` for a small member given as dense arrays: the same regularised
+    factorisation (dense LU) and iterative refinement against the exact matrix, no SciPy
+    sparse assembly."""
+
+    def __init__(self, p: np.ndarray, a_act: np.ndarray, refine: int = 8) -> None:
+        self.n, self.k = p.shape[0], a_act.shape[0]
+        kkt = np.zeros((self.n + self.k, self.n + self.k))
+        kkt[: self.n, : self.n] = p
+        kkt[: self.n, self.n :] = a_act.T
+        kkt[self.n :, : self.n] = a_act
+        self.kkt = kkt
+        self.scale = max(1.0, float(np.abs(kkt).max()) if kkt.size else 1.0)
+        self.refine = refine
+        self._factors: dict[float, Any] = {}
+
+    def _factor(self, rel_delta: float) -> Any:
+        if rel_delta not in self._factors:
+            delta = rel_delta * self.scale
+            reg = self.kkt.copy()
+            idx = np.arange(self.n + self.k)
+            reg[idx, idx] += np.concatenate([np.full(self.n, delta), np.full(self.k, -delta)])
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", sla.LinAlgWarning)
+                lu = sla.lu_factor(reg, check_finite=False)
+            ok = bool(np.all(np.isfinite(lu[0]))) and bool(np.all(np.diag(lu[0]) != 0))
+            self._factors[rel_delta] = lu if ok else None
+        return self._factors[rel_delta]
+
+    def solve(self, g: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
+        """``(u, v, residual)`` as :meth:`KKTSystem.solve`."""
+        kkt, n = self.kkt, self.n
+        rhs = np.concatenate([g, np.zeros(self.k)])
+        norm = 1.0 + float(np.abs(rhs).max())
+        best, best_res = None, np.inf
+        for rel_delta in (1e-9, 1e-7, 1e-5):
+            lu = self._factor(rel_delta)
+            if lu is None:
+                continue
+            sol = sla.lu_solve(lu, rhs, check_finite=False)
+            for _ in range(self.refine):
+                r = rhs - kkt @ sol
+                if float(np.abs(r).max()) / norm < 1e-13:
+                    break
+                sol = sol + sla.lu_solve(lu, r, check_finite=False)
+            res = float(np.abs(rhs - kkt @ sol).max()) / norm
+            if res < best_res:
+                best, best_res = sol, res
+            if res < 1e-10:
+                break
+        if best is None:
+            best = np.linalg.lstsq(kkt, rhs, rcond=None)[0]
+            best_res = float(np.abs(rhs - kkt @ best).max()) / norm
+        return best[:n], best[n:], best_res
+
+
 class _QPSolve(torch.autograd.Function):
     """(P values, q, [A|b] values) → (x, ok); the backward pass is the KKT adjoint."""
 
@@ -245,6 +324,7 @@ class _QPSolve(torch.autograd.Function):
         members: list[tuple[Any, ...] | None] = []
         reasons: list[str] = []
         tol = args.get("residual_tol", backend.residual_tol)
+        dense_opt, args = pop_dense(args)
         name, settings = split_solver_args(args, backend.default_solver)
         make_settings(name, settings)  # bad names raise here
         if name == "highs" and (pv is not None and np.any(pv) or backend.smoothing):
@@ -254,15 +334,30 @@ class _QPSolve(torch.autograd.Function):
         chain = [name, "clarabel"] if name != "clarabel" and not (set(args) - {"solver",
                                                                                "residual_tol"}) \
             else [name]
+        dense = name == "piqp" and (dense_opt is True or (
+            dense_opt == "auto" and canon.m * canon.n <= DENSE_AUTO_MAX_ENTRIES))
+        ctx.dense = backend.last_dense = dense
+        diag = np.arange(n)
         for i in range(bsz):
-            p, a, b = canon.matrices(None if pv is None else pv[i], av[i])
-            if backend.smoothing:
-                p = (p + backend.smoothing * sp.eye(n, format="csc")).tocsc()
+            if dense:
+                p, a, b = canon.dense_matrices(None if pv is None else pv[i], av[i])
+                if backend.smoothing:
+                    p[diag, diag] += backend.smoothing
+            else:
+                p, a, b = canon.matrices(None if pv is None else pv[i], av[i])
+                if backend.smoothing:
+                    p = (p + backend.smoothing * sp.eye(n, format="csc")).tocsc()
             qi = np.ascontiguousarray(qv[i, :-1])
             tried = []
             for solver in chain:
                 sol_args = settings if solver == name else DEFAULT_CLARABEL_ARGS
-                x, z, s, status = backend.solve_member(solver, sol_args, p, qi, a, b)
+                if dense and solver == "piqp":
+                    x, z, s, status = backend.solve_member_dense(sol_args, p, qi, a, b)
+                elif dense:  # the retry solver takes sparse matrices
+                    x, z, s, status = backend.solve_member(solver, sol_args, sp.csc_matrix(p),
+                                                           qi, sp.csc_matrix(a), b)
+                else:
+                    x, z, s, status = backend.solve_member(solver, sol_args, p, qi, a, b)
                 why = None if x is None else residuals(p, qi, a, b, canon.dims, x, z).failure(tol)
                 if x is not None and status in ("Solved", "AlmostSolved") and why is None:
                     break
@@ -305,7 +400,8 @@ class _QPSolve(torch.autograd.Function):
             active[nz : nz + nn] = z[nz : nz + nn] > s[nz : nz + nn]
             idx = np.flatnonzero(active)
             if i not in ctx.kkt:  # kept for a second backward through the same solve
-                ctx.kkt[i] = KKTSystem(p, sp.csc_matrix(a[idx]))
+                ctx.kkt[i] = (DenseKKTSystem(p, a[idx]) if ctx.dense
+                              else KKTSystem(p, sp.csc_matrix(a[idx])))
             u, v, kres = ctx.kkt[i].solve(g_all[i])
             if kres > 1e-8:
                 notes.append(f"member {i}: singular KKT system (residual {kres:.1e}); the gradient "
@@ -335,7 +431,10 @@ class QPBackend(LayerBackend):
 
     ``solver_args``: ``solver`` ("highs" for LPs and "piqp" for QPs by default, or "clarabel"),
     that solver's settings (e.g. PIQP's ``max_iter``, ``eps_abs``; Clarabel's ``max_iter``,
-    ``tol_gap_rel``; HiGHS options) and ``residual_tol``. Defaults: :data:`DEFAULT_PIQP_ARGS`,
+    ``tol_gap_rel``; HiGHS options), ``residual_tol`` and ``dense`` (True, False or ``"auto"``,
+    the default: PIQP's dense interface, dense assembly and a dense LU adjoint for problems
+    whose constraint matrix has at most :data:`DENSE_AUTO_MAX_ENTRIES` entries; same solution
+    and gradients, less per-member overhead). Defaults: :data:`DEFAULT_PIQP_ARGS`,
     :data:`DEFAULT_CLARABEL_ARGS`, :data:`DEFAULT_HIGHS_ARGS`.
     """
 
@@ -350,12 +449,15 @@ class QPBackend(LayerBackend):
         # LPs (no quadratic term, no smoothing) go to HiGHS when it is installed
         lp = self.canon.P_map is None and not self.smoothing
         self.default_solver = "highs" if lp and "highs" in QP_SOLVERS else QP_SOLVERS[0]
-        name, settings = split_solver_args(self.solver_args, self.default_solver)
+        _, rest = pop_dense(self.solver_args)  # validates "dense"
+        name, settings = split_solver_args(rest, self.default_solver)
         make_settings(name, settings)  # validate the names now
         self._cones = clarabel_cones(self.canon.dims)
         self.last_reasons: list[str] = []
         self.last_backward_notes: list[str] = []
         self.last_duals = np.zeros((0, self.canon.m))
+        #: whether the last solve went through PIQP's dense interface (``solver_args["dense"]``)
+        self.last_dense = False
 
     def dual_values(self, constraint: cp.Constraint) -> np.ndarray:
         """Multipliers ``y`` of one constraint in the last solve, shape (B, size); NaN rows for
@@ -379,6 +481,28 @@ class QPBackend(LayerBackend):
             a_eq, a_in = (sp.csc_matrix(a[:nz]), b[:nz]), (sp.csc_matrix(a[nz:]), b[nz:])
             ps.setup(sp.triu(p, format="csc"), q, *(a_eq if nz else (None, None)),
                      *((a_in[0], None, a_in[1]) if a_in[1].size else (None, None, None)))
+            status = ps.solve()
+            r = ps.result
+            z = np.concatenate([np.asarray(r.y).ravel(), np.asarray(r.z_u).ravel()])
+            s = np.concatenate([np.zeros(nz), np.asarray(r.s_u).ravel()])
+            ok = status == piqp.PIQP_SOLVED
+            return np.asarray(r.x).ravel().copy(), z, s, "Solved" if ok else str(status)
+        except BaseException as exc:  # noqa: BLE001 - a panic in a solver is a member failure
+            if isinstance(exc, (KeyboardInterrupt, SystemExit)):
+                raise
+            return None, np.zeros(0), np.zeros(0), f"raised {exc!r}"
+
+    def solve_member_dense(self, settings: dict[str, Any], p: np.ndarray, q: np.ndarray,
+                           a: np.ndarray, b: np.ndarray
+                           ) -> tuple[np.ndarray | None, np.ndarray, np.ndarray, str]:
+        """:meth:`solve_member` by PIQP's dense interface (``p``, ``a`` dense arrays)."""
+        nz = self.canon.dims.zero
+        try:
+            ps = piqp_solver(settings, dense=True)
+            a_eq = (np.asfortranarray(a[:nz]), b[:nz]) if nz else (None, None)
+            a_in = ((np.asfortranarray(a[nz:]), None, b[nz:]) if b.size > nz
+                    else (None, None, None))
+            ps.setup(p, q, *a_eq, *a_in)
             status = ps.solve()
             r = ps.result
             z = np.concatenate([np.asarray(r.y).ravel(), np.asarray(r.z_u).ravel()])

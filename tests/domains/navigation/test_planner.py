@@ -386,3 +386,34 @@ def test_smoothing_leaves_nature_exact_so_the_task_gradient_reaches_the_picnn():
             fm = float(loss()[0])
             p[idx] = old
         assert float(g[idx]) == pytest.approx((fp - fm) / (2 * h), rel=1e-4, abs=1e-5)
+
+
+@pytest.mark.parametrize("n", [1, 2])
+def test_dense_and_sparse_qp_paths_give_the_same_smoothed_plans_and_gradients(n):
+    """NeuRO's update problem (the smoothed game, ρ = 0.1, a hidden-16 PICNN) through the qp
+    backend's dense path (PIQP's dense interface and a dense LU adjoint, the default at this
+    size for S-MON) and its sparse path: the same plans, values, beliefs and gradients of the
+    action distribution w.r.t. the PICNN's parameters."""
+    lib = PathLibrary(3, 4)
+    B = 6
+    net, x, q = picnn_instance(lib, n, B, seed=5, hidden=16)
+    weights = torch.linspace(0.0, 1.0, 4, dtype=torch.float64)
+    params = [p for p in net.parameters() if p.requires_grad]
+    out = {}
+    for dense in (True, False):
+        planner = SearchPlanner.from_picnn(lib, net, backend="qp", temperature=0.1,
+                                           solver_args={"dense": dense})
+        A, b = lifts(net, x, q, B, n)
+        plan = planner(A, b)
+        assert bool(plan.ok.all()), planner.last_failures
+        assert planner.game(n).layer.backend.last_dense is dense
+        loss = (plan.action_probs() @ weights).sum() + plan.value.sum()
+        grads = [g for g in torch.autograd.grad(loss, params, allow_unused=True) if g is not None]
+        out[dense] = (plan, grads)
+    (pd, gd), (ps, gs) = out[True], out[False]
+    assert torch.allclose(pd.lam, ps.lam, atol=1e-4)
+    assert torch.allclose(pd.value, ps.value, atol=1e-8)
+    assert torch.allclose(pd.beliefs, ps.beliefs, atol=1e-5)
+    assert len(gd) == len(gs) and max(float(g.abs().max()) for g in gd) > 1e-3
+    for a, b_ in zip(gd, gs, strict=True):
+        assert torch.allclose(a, b_, rtol=1e-5, atol=1e-7)

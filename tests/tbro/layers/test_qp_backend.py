@@ -49,11 +49,16 @@ def test_value_equals_cvxpy_including_off_diagonal_quadratic_forms():
         assert np.allclose(out.solution[0][i].numpy(), x.value, atol=1e-6)
 
 
-def test_gradients_equal_central_finite_differences_and_the_dense_reference():
+@pytest.mark.parametrize("dense", [True, False])
+def test_gradients_equal_central_finite_differences_and_the_dense_reference(dense):
+    """Both paths of the backend: PIQP's dense interface (the default for a problem this small)
+    and the sparse one."""
     rp, x, _ = _qp()
     ins = _inputs()
     w = torch.randn(3, 6, generator=torch.Generator().manual_seed(9), dtype=torch.float64)
-    qp = RobustLayer.from_robust(rp, variables=[x])
+    qp = RobustLayer.from_robust(rp, variables=[x], solver_args={"dense": dense})
+    qp(*ins)
+    assert qp.backend.last_dense is dense
     ref = RobustLayer.from_robust(rp, variables=[x], backend="cvxpylayers")
 
     def loss(layer, *t):
@@ -247,3 +252,35 @@ def test_a_second_backward_through_one_solve_reuses_the_kkt_factorisations():
         ref = torch.autograd.grad((w * layer(*fresh).solution[0]).sum(), fresh)
         for a, b in zip(g, ref, strict=True):
             assert torch.equal(a, b)
+
+
+def test_dense_and_sparse_paths_agree_and_auto_picks_by_size(monkeypatch):
+    """``solver_args["dense"]``: the dense path (dense assembly, PIQP's dense interface, dense
+    LU adjoint) gives the sparse path's solutions, duals and gradients; ``"auto"`` takes it for
+    a small problem and not above :data:`DENSE_AUTO_MAX_ENTRIES`; a bad value names the key."""
+    import tbro.layers.qp_backend as qb
+
+    rp, x, _ = _qp()
+    ins = _inputs()
+    w = torch.randn(3, 6, generator=torch.Generator().manual_seed(5), dtype=torch.float64)
+    out = {}
+    for dense in (True, False):
+        layer = RobustLayer.from_robust(rp, variables=[x], solver_args={"dense": dense})
+        leaves = [t.clone().requires_grad_(True) for t in ins]
+        res = layer(*leaves)
+        assert res.ok.all()
+        grads = torch.autograd.grad(res.value.sum() + (w * res.solution[0]).sum(), leaves)
+        out[dense] = (res.solution[0].detach(), layer.backend.last_duals.copy(), grads)
+    (xd, zd, gd), (xs, zs, gs) = out[True], out[False]
+    assert torch.allclose(xd, xs, atol=1e-7)
+    assert np.allclose(zd, zs, atol=1e-6)
+    for a, b in zip(gd, gs, strict=True):
+        assert torch.allclose(a, b, rtol=1e-6, atol=1e-7)
+    auto = RobustLayer.from_robust(rp, variables=[x])
+    auto(*ins)
+    assert auto.backend.last_dense is True
+    monkeypatch.setattr(qb, "DENSE_AUTO_MAX_ENTRIES", 0)
+    auto(*ins)
+    assert auto.backend.last_dense is False
+    with pytest.raises(ValueError, match="dense"):
+        RobustLayer.from_robust(rp, variables=[x], solver_args={"dense": "yes"})
