@@ -25,8 +25,8 @@ systems of the power-grid PICNN layer.)
 
 Small problems (``solver_args["dense"]``, by default when ``m·n ≤`` :data:`DENSE_AUTO_MAX_ENTRIES`)
 skip SciPy: dense arrays from precomputed indices, PIQP's dense interface, and the same
-regularised KKT system factorised by a dense LU (:class:`DenseKKTSystem`); 1.3–1.5× faster on the
-planner's S-MON game (``benchmarks/results/layer_speed_small_qp.md``), slower above the threshold.
+regularised KKT system factorised by a dense LU (:class:`DenseKKTSystem`); 1.03–1.34× faster on
+the planner's S-MON game (``benchmarks/results/layer_speed_small_qp.md``), slower above the threshold.
 
 ``smoothing = ρ > 0`` adds ``½ρ‖x‖²`` over all canonical variables: an LP's solution map is
 piecewise constant (zero gradients almost everywhere); the smoothed problem has a unique, smooth
