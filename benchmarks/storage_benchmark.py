@@ -129,8 +129,8 @@ def publish(run_dir: Path, csv_path: Path, cells: list[tuple[str, str, float, in
     for h in sorted((run_dir / "models").glob("*_history.csv")):  # per-epoch E2E histories
         hist_dir.mkdir(exist_ok=True)
         tbro.io.atomic_write_text(hist_dir / h.name, h.read_text())
-    if res_path.exists():
-        rows = pd.read_csv(res_path)
+    if csv_path.exists():  # every row of the table, not only the last command's grid
+        rows = pd.read_csv(csv_path)
         for baseline in ("eto", "nominal"):
             if baseline in set(rows["method"]):
                 paired = paired_differences(run_dir, rows, baseline)
