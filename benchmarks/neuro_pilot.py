@@ -19,7 +19,8 @@ network, PPO defaults):
 - ``nominal_planner``: the same agent planning against the point forecast (no set), same FOUND
   rule: what the planner's structure adds without robustness;
 - ``eto``: the PICNN trained by its prediction loss only (no task gradient through the
-  planner): what training the sets for the task adds.
+  planner): what training the sets for the task adds;
+- ``nominal_planner_env_only``, ``eto_env_only``: those two ablations of ``neuro_env_only``.
 
 The seed varies the network initialisation, the env episodes and the action sampling; every
 arm sees the same seeds. Cells are resumable (``<out stem>_run/<arm>_seed<S>/`` checkpoints
@@ -63,6 +64,13 @@ ARMS: dict[str, tuple[str, dict[str, Any] | None]] = {
     "neuro_env_only": ("neuro", {"aggregator": "weighted", "weights": (1.0, 1e-6)}),
     "nominal_planner": ("neuro", {"ablation": "nominal_planner"}),
     "eto": ("neuro", {"ablation": "eto"}),
+    # the two ablations of the environment-only agent (the task stream carries no signal, see
+    # the README): what the robust set adds over the point forecast, and what the task gradient
+    # through the planner adds over the prediction loss alone
+    "nominal_planner_env_only": ("neuro", {"ablation": "nominal_planner",
+                                           "aggregator": "weighted", "weights": (1.0, 1e-6)}),
+    "eto_env_only": ("neuro", {"ablation": "eto", "aggregator": "weighted",
+                               "weights": (1.0, 1e-6)}),
 }
 SPLITS = ("test", "test_family")
 NEURO_LOG = ("coverage", "calib_q", "picnn_task_grad", "picnn_env_grad", "sets_informative")
