@@ -82,6 +82,9 @@ class StorageConfig(tbro.SupervisedConfig):
     """Layers of the PICNN score."""
     picnn_eps: float = 0.05
     """Weight ε of the PICNN's ε‖y‖₁ term, which makes its sets compact."""
+    cqr_levels: tuple[float, ...] = (0.01, 0.05, 0.1, 0.2)
+    """The levels α of the quantile band (``box_cqr``): one ETO model learns a band for each, so
+    the model does not depend on the run's ``alphas`` (each must be one of these)."""
     price_lower: float = 0.0
     """Lower price bound ($/MWh) intersected with PICNN sets."""
     price_upper: float = 1000.0
@@ -96,6 +99,14 @@ class StorageConfig(tbro.SupervisedConfig):
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
         if self.picnn_eps < 0:
             raise ValueError(f"picnn_eps must be >= 0, got {self.picnn_eps}")
+        levels = tuple(float(a) for a in self.cqr_levels)
+        if not levels or any(not 0.0 < a < 1.0 for a in levels) or len(set(levels)) != len(levels):
+            raise ValueError(f"cqr_levels must be distinct levels in (0, 1), got {self.cqr_levels}")
+        missing = [a for a in self.alphas if not any(abs(a - b) < 1e-12 for b in levels)]
+        if "box_cqr" in self.sets and missing:
+            raise ValueError(f"alphas {missing} are not in cqr_levels {levels}: the quantile "
+                             "band (box_cqr) serves only the levels it was trained for; add them "
+                             "to cqr_levels")
         if not self.price_lower < self.price_upper:
             raise ValueError("price_lower must be below price_upper, got "
                              f"{self.price_lower} >= {self.price_upper}")
@@ -168,8 +179,9 @@ class StorageDomain(tbro.SupervisedDomain):
             model = tbro.BoxPredictor(backbone, c.hidden, n)
         elif set_kind == "box_add":
             model = tbro.AdditiveBoxPredictor(backbone, c.hidden, n)
-        elif set_kind == "box_cqr":  # one quantile band per level of the grid
-            model = tbro.QuantileBandPredictor(backbone, c.hidden, n, alphas=tuple(c.alphas))
+        elif set_kind == "box_cqr":  # one band per level of cqr_levels, whatever the run's α
+            model = tbro.QuantileBandPredictor(backbone, c.hidden, n,
+                                               alphas=tuple(float(a) for a in c.cqr_levels))
         elif set_kind == "ellipsoid":
             model = tbro.EllipsoidPredictor(backbone, c.hidden, n)
         elif set_kind == "picnn":

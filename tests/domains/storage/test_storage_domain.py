@@ -150,6 +150,29 @@ def test_quantile_band_box_runs_at_two_levels_from_one_eto_model(tmp_path: Path)
 
 
 @needs_data
+def test_quantile_band_model_does_not_depend_on_the_runs_alpha_grid(tmp_path: Path) -> None:
+    """The bug: the band had one level per α of the run, so a second command with other α in
+    the same run folder could not load the cached ETO model (size mismatch). Now the levels are
+    ``cqr_levels``: the second command reuses the model and matches a fresh run; an α outside
+    the levels is refused, naming the key."""
+    torch.set_num_threads(1)
+    cfg = {**SMALL, "sets": ["box_cqr"], "methods": ["eto"], "epochs": 3}
+    StorageDomain.from_preset("quick", {**cfg, "alphas": [0.2]}).run(tmp_path / "a",
+                                                                    progress=False)
+    StorageDomain.from_preset("quick", {**cfg, "alphas": [0.2, 0.05]}).run(tmp_path / "a",
+                                                                          progress=False)
+    StorageDomain.from_preset("quick", {**cfg, "alphas": [0.2, 0.05]}).run(tmp_path / "b",
+                                                                          progress=False)
+    ra = pd.read_csv(tmp_path / "a" / "results.csv").set_index("alpha")
+    rb = pd.read_csv(tmp_path / "b" / "results.csv").set_index("alpha")
+    assert (ra["failed"] == 0).all() and sorted(ra.index) == [0.05, 0.2]
+    for col in ("task_loss", "coverage", "q"):
+        assert np.allclose(ra.loc[[0.05, 0.2], col], rb.loc[[0.05, 0.2], col])
+    with pytest.raises(ValueError, match="cqr_levels"):
+        StorageDomain.from_preset("quick", {**cfg, "alphas": [0.3]})
+
+
+@needs_data
 def test_validation_metrics_read_only_validation_and_calibration_days() -> None:
     """``validation_metrics``: the robust decisions' task loss and coverage on ``splits.val``
     over the set calibrated on ``splits.cal`` and the PICNN's ε ratio on ``splits.cal``; the test
