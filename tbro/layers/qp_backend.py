@@ -224,6 +224,12 @@ class KKTSystem:
                 self._factors[rel_delta] = None
         return self._factors[rel_delta]
 
+    def _solve_factor(self, factor: Any, rhs: np.ndarray) -> np.ndarray:
+        return factor.solve(rhs)
+
+    def _dense(self) -> np.ndarray:
+        return self.kkt.toarray()
+
     def solve(self, g: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
         """``(u, v, residual)`` with the relative residual of the exact system (large only for
         a singular, inconsistent one)."""
@@ -232,27 +238,27 @@ class KKTSystem:
         norm = 1.0 + float(np.abs(rhs).max())
         best, best_res = None, np.inf
         for rel_delta in (1e-9, 1e-7, 1e-5):
-            solver = self._factor(rel_delta)
-            if solver is None:
+            factor = self._factor(rel_delta)
+            if factor is None:
                 continue
-            sol = solver.solve(rhs)
+            sol = self._solve_factor(factor, rhs)
             for _ in range(self.refine):
                 r = rhs - kkt @ sol
                 if float(np.abs(r).max()) / norm < 1e-13:
                     break
-                sol = sol + solver.solve(r)
+                sol = sol + self._solve_factor(factor, r)
             res = float(np.abs(rhs - kkt @ sol).max()) / norm
             if res < best_res:
                 best, best_res = sol, res
             if res < 1e-10:
                 break
         if best is None:  # last resort for tiny or pathological systems: dense least squares
-            best = np.linalg.lstsq(kkt.toarray(), rhs, rcond=None)[0]
+            best = np.linalg.lstsq(self._dense(), rhs, rcond=None)[0]
             best_res = float(np.abs(rhs - kkt @ best).max()) / norm
         return best[:n], best[n:], best_res
 
 
-class DenseKKTSystem:
+class DenseKKTSystem(KKTSystem):
     """:class:`KKTSystem` for a small member given as dense arrays: the same regularised
     factorisation (dense LU) and iterative refinement against the exact matrix, no SciPy
     sparse assembly."""
@@ -281,31 +287,11 @@ class DenseKKTSystem:
             self._factors[rel_delta] = lu if ok else None
         return self._factors[rel_delta]
 
-    def solve(self, g: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
-        """``(u, v, residual)`` as :meth:`KKTSystem.solve`."""
-        kkt, n = self.kkt, self.n
-        rhs = np.concatenate([g, np.zeros(self.k)])
-        norm = 1.0 + float(np.abs(rhs).max())
-        best, best_res = None, np.inf
-        for rel_delta in (1e-9, 1e-7, 1e-5):
-            lu = self._factor(rel_delta)
-            if lu is None:
-                continue
-            sol = sla.lu_solve(lu, rhs, check_finite=False)
-            for _ in range(self.refine):
-                r = rhs - kkt @ sol
-                if float(np.abs(r).max()) / norm < 1e-13:
-                    break
-                sol = sol + sla.lu_solve(lu, r, check_finite=False)
-            res = float(np.abs(rhs - kkt @ sol).max()) / norm
-            if res < best_res:
-                best, best_res = sol, res
-            if res < 1e-10:
-                break
-        if best is None:
-            best = np.linalg.lstsq(kkt, rhs, rcond=None)[0]
-            best_res = float(np.abs(rhs - kkt @ best).max()) / norm
-        return best[:n], best[n:], best_res
+    def _solve_factor(self, factor: Any, rhs: np.ndarray) -> np.ndarray:
+        return sla.lu_solve(factor, rhs, check_finite=False)
+
+    def _dense(self) -> np.ndarray:
+        return self.kkt
 
 
 class _QPSolve(torch.autograd.Function):
