@@ -20,7 +20,11 @@ network, PPO defaults):
   rule: what the planner's structure adds without robustness;
 - ``eto``: the PICNN trained by its prediction loss only (no task gradient through the
   planner): what training the sets for the task adds;
-- ``nominal_planner_env_only``, ``eto_env_only``: those two ablations of ``neuro_env_only``.
+- ``nominal_planner_env_only``, ``eto_env_only``: those two ablations of ``neuro_env_only``;
+- ``neuro_realized`` (weighted 0.8 / 0.2) and ``neuro_realized_gvm``: the decision-focused task
+  objective (``NeuroConfig.task_objective="realized"``: the plans' realized search cost at the
+  true target cells, through the LP) instead of the potential stream's surrogate, which has zero
+  advantage with an exact critic; ``nominal_planner_realized``: its nominal-planner ablation.
 
 The seed varies the network initialisation, the env episodes and the action sampling; every
 arm sees the same seeds. Cells are resumable (``<out stem>_run/<arm>_seed<S>/`` checkpoints
@@ -71,9 +75,18 @@ ARMS: dict[str, tuple[str, dict[str, Any] | None]] = {
                                            "aggregator": "weighted", "weights": (1.0, 1e-6)}),
     "eto_env_only": ("neuro", {"ablation": "eto", "aggregator": "weighted",
                                "weights": (1.0, 1e-6)}),
+    # the decision-focused task objective (the plans' realized search cost at the true cells,
+    # through the LP) in place of the potential stream's surrogate, weighted 0.8 env / 0.2 task;
+    # its nominal-planner ablation (the point forecast trained for the task by the same loss);
+    # its ETO ablation is eto_env_only (the realized loss has no gradient under ETO)
+    "neuro_realized": ("neuro", {"task_objective": "realized", "aggregator": "weighted"}),
+    "neuro_realized_gvm": ("neuro", {"task_objective": "realized"}),
+    "nominal_planner_realized": ("neuro", {"task_objective": "realized", "aggregator": "weighted",
+                                           "ablation": "nominal_planner"}),
 }
 SPLITS = ("test", "test_family")
-NEURO_LOG = ("coverage", "calib_q", "picnn_task_grad", "picnn_env_grad", "sets_informative")
+NEURO_LOG = ("coverage", "calib_q", "picnn_task_grad", "picnn_env_grad", "sets_informative",
+             "task_realized")
 
 
 def setting(args: argparse.Namespace) -> dict[str, Any]:

@@ -151,6 +151,7 @@ class _PlannerBase(nn.Module):
         self.register_buffer("_moves", torch.as_tensor(lib.move_matrix()))
         self.register_buffer("_success", torch.as_tensor(lib.within(success_radius),
                                                          dtype=torch.float64))
+        self.register_buffer("_W", torch.as_tensor(lib.W))
 
     @property
     def single_target(self) -> bool:
@@ -167,6 +168,28 @@ class _PlannerBase(nn.Module):
                                  f"{tuple(blocked.shape)}")
             c = c + self.block_penalty * blocked.to(dtype) @ self._visits.to(dtype).T
         return c
+
+    def realized_cost(self, lam: torch.Tensor, cells: torch.Tensor,
+                      blocked: torch.Tensor | None = None) -> torch.Tensor:
+        """``J(λ, e_c) = Σ_i W[:, c_i]ᵀλ + cᵀλ`` (B,): the discounted search cost the mixed plan
+        ``λ`` (B, K) actually incurs when target ``i`` is at its true cell ``c_i`` (``cells``
+        (B, n), −1 for an empty slot, which adds nothing) — the plan's task loss under the true
+        data (the decision-focused counterpart of the robust value, which is its worst case over
+        the sets). Without the smoothing term ρ/2‖λ‖² of the differentiable planner."""
+        B, K = lam.shape
+        V = self.library.V
+        if K != self.library.K:
+            raise ValueError(f"lam must have {self.library.K} paths per row, got {K}")
+        if cells.ndim != 2 or cells.shape[0] != B:
+            raise ValueError(f"cells must have shape ({B}, n), got {tuple(cells.shape)}")
+        if bool((cells >= V).any()) or bool((cells < -1).any()):
+            raise ValueError(f"cells must be in [-1, {V - 1}] (−1: no target), got values in "
+                             f"[{int(cells.min())}, {int(cells.max())}]")
+        have = cells >= 0
+        onehot = torch.nn.functional.one_hot(cells.clamp_min(0), V).to(lam.dtype)
+        located = (onehot * have.unsqueeze(-1).to(lam.dtype)).sum(1)              # (B, V)
+        J = located @ self._W.to(lam.dtype).T + self.costs(B, blocked, lam.dtype)  # (B, K)
+        return (lam * J).sum(1)
 
     def found_mask(self, beliefs: torch.Tensor | None) -> torch.Tensor:
         """FOUND is task-optimal where some planned target's belief mass within the success
@@ -360,7 +383,6 @@ class NominalPlanner(_PlannerBase):
             raise ValueError(f"temperature must be a finite number >= 0, got {temperature!r}")
         self.temperature = float(temperature)
         self.tie_tol = float(tie_tol)
-        self.register_buffer("_W", torch.as_tensor(library.W))
 
     def path_values(self, locations: torch.Tensor, blocked: torch.Tensor | None = None
                     ) -> torch.Tensor:

@@ -41,6 +41,9 @@ from tbro_domains.navigation.planning_grid import check_grid
 NEURO_ENV_AGENT = "oracleegomap"
 #: NeuroConfig.ablation values: the full agent, the nominal planner, estimate-then-optimize
 ABLATIONS = ("none", "nominal_planner", "eto")
+#: NeuroConfig.task_objective values: the PPO surrogate of the potential-based task stream, or
+#: the plans' realized search cost at the true target cells (a decision-focused loss)
+TASK_OBJECTIVES = ("potential", "realized")
 
 
 @dataclass(frozen=True)
@@ -78,6 +81,16 @@ class NeuroConfig:
     cell is outside in 84-98 % of them on the 3 × 3 grid) nature puts all its mass there, every
     plan has the same value and the task gradient to the PICNN is zero (~1e-12 measured in
     training, against ~0.1 for the in-grid game: ``benchmarks/results/neuro_task_gradient.md``).
+    ``task_objective`` is the second objective the aggregator combines with the environment's
+    PPO surrogate: ``"potential"`` (DESIGN 4.1) the PPO surrogate of the task stream
+    ``r_task = γΦ(s') − Φ(s)``, ``Φ = −robust value`` — potential-based, so with an exact
+    critic its advantage is 0 for every action (its return from s is −Φ(s) whatever the
+    policy) and it carries no signal beyond the critic's error; ``"realized"`` the
+    decision-focused task loss: the mean over the update's planned steps of the smoothed
+    plan's realized search cost at the true target cells (``SearchPlanner.realized_cost``),
+    differentiated through the LP into the PICNN and the GRU — the E2E loss of the storage
+    domain, here with the true cell as the data. With ``ablation="eto"`` it has no gradient
+    and the environment surrogate is used alone.
     """
 
     task_weight: float = 0.2
@@ -104,6 +117,7 @@ class NeuroConfig:
     act_smoothed: bool = True
     ablation: str = "none"
     outside_in_game: bool = False
+    task_objective: str = "potential"
 
     def __post_init__(self) -> None:
         tw = self.task_weight
@@ -137,6 +151,9 @@ class NeuroConfig:
         if not isinstance(self.outside_in_game, bool):
             raise ValueError(f"NeuroConfig.outside_in_game must be a bool, got "
                              f"{self.outside_in_game!r}")
+        if self.task_objective not in TASK_OBJECTIVES:
+            raise ValueError(f"NeuroConfig.task_objective must be one of {list(TASK_OBJECTIVES)}, "
+                             f"got {self.task_objective!r}")
         if self.ablation not in ABLATIONS:
             raise ValueError(f"NeuroConfig.ablation must be one of {list(ABLATIONS)}, got "
                              f"{self.ablation!r}")
@@ -256,23 +273,27 @@ class TaskPlan:
     planned or the LP failed), the robust ``value`` (M,) (0 there), ``ok`` (M,) whether a plan
     was made, ``beliefs`` (M, n_slots, V) nature's worst case (NaN where none), ``informative``
     (M,) the fraction of the step's targets whose set is smaller than the whole simplex
-    (``q < max_v g(x_i, e_v)``; only those carry a task gradient to the PICNN)."""
+    (``q < max_v g(x_i, e_v)``; only those carry a task gradient to the PICNN); ``realized``
+    (M,) the plan's search cost at the true target cells (``planner.realized_cost``; 0 where
+    no plan was made), when ``plan_steps`` was given them, else None."""
 
     pi_task: Tensor
     value: Tensor
     ok: Tensor
     beliefs: Tensor
     informative: Tensor
+    realized: Tensor | None = None
 
 
 def plan_steps(policy: NeuroPolicy, planner: SearchPlanner | NominalPlanner, feats: Tensor,
                cats: Tensor, blocked: Tensor, pi_net: Tensor, q: float,
-               task_gradient: bool = True) -> TaskPlan:
+               task_gradient: bool = True, cells: Tensor | None = None) -> TaskPlan:
     """Plan for M steps: GRU features (M, H), target slots (M, n_slots) (−1 padded), blocked
     cells (M, V), the network's policy (M, 4), the conformal ``q``. Steps are grouped by their
     number of remaining targets (one LP shape per group); steps with none get ``π_net``.
     ``task_gradient=False`` (ETO) computes the sets without a graph: ``π_task`` then depends on
-    the parameters only through the deferred ``π_net``."""
+    the parameters only through the deferred ``π_net``. ``cells`` (M, n_slots), the slots' true
+    planning cells (−1: none), adds the plans' realized search cost (``TaskPlan.realized``)."""
     M, S = cats.shape
     V = policy.n_cells
     n = (cats >= 0).sum(1)
@@ -281,6 +302,9 @@ def plan_steps(policy: NeuroPolicy, planner: SearchPlanner | NominalPlanner, fea
     ok = torch.zeros(M, dtype=torch.bool)
     beliefs = torch.full((M, S, V), float("nan"), dtype=pi_net.dtype)
     informative = torch.zeros(M)
+    realized = None if cells is None else pi_net.new_zeros(M, dtype=torch.float64)
+    if cells is not None and tuple(cells.shape) != (M, S):
+        raise ValueError(f"cells must have shape ({M}, {S}) like cats, got {tuple(cells.shape)}")
     if planner.single_target and bool((n > 1).any()):
         raise ValueError(f"planner variant {planner.variant!r} plans for one target, but a step "
                          f"has {int(n.max())} remaining")
@@ -308,9 +332,14 @@ def plan_steps(policy: NeuroPolicy, planner: SearchPlanner | NominalPlanner, fea
         value[idx] = torch.where(good, torch.nan_to_num(plan.value).to(value.dtype),
                                  torch.zeros_like(value[idx]))
         ok[idx] = good
+        if realized is not None:
+            with torch.set_grad_enabled(task_gradient and torch.is_grad_enabled()):
+                lam = torch.nan_to_num(plan.lam.double())
+                cost = planner.realized_cost(lam, cells[idx, :nv], blocked[idx].double())
+                realized[idx] = torch.where(good, cost, torch.zeros_like(cost))
         if plan.beliefs is not None:
             beliefs[idx, :nv] = plan.beliefs.detach().to(beliefs.dtype)
-    return TaskPlan(pi_task, value, ok, beliefs, informative)
+    return TaskPlan(pi_task, value, ok, beliefs, informative, realized)
 
 
 def mixture(pi_net: Tensor, pi_task: Tensor, task_weight: float, planned: Tensor) -> Tensor:

@@ -38,7 +38,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from tbro.aggregators import make_aggregator
+from tbro.aggregators import WeightedSum, make_aggregator
 from tbro_domains.navigation.agents.neuro import (
     NeuroConfig,
     NeuroPolicy,
@@ -294,16 +294,21 @@ class NeuroTrainer(PPOTrainer):
         pi_net = torch.softmax(logits, -1)
         planned = mb["planned"]
         pi_task = pi_net
+        realized = feats.sum() * 0.0  # the realized objective where nothing was planned
+        realize = nc.task_objective == "realized"
         if nc.task_weight > 0 and bool(planned.any()):
             flat = torch.nonzero(planned.reshape(-1)).squeeze(1)
             tp = plan_steps(pol, self.grad_planner, feats.reshape(T * B, -1)[flat],
                             mb["cats"].reshape(T * B, -1)[flat],
                             mb["blocked"].reshape(T * B, -1)[flat],
                             pi_net.reshape(T * B, -1)[flat], self._rollout_q,
-                            task_gradient=nc.ablation != "eto")
+                            task_gradient=nc.ablation != "eto",
+                            cells=mb["cells"].reshape(T * B, -1)[flat] if realize else None)
             pt = pi_net.reshape(T * B, -1).clone()
             pt[flat] = tp.pi_task
             pi_task = pt.view(T, B, -1)
+            if tp.realized is not None and bool(tp.ok.any()):
+                realized = realized + tp.realized[tp.ok].mean().to(feats.dtype)
         logp = mixture_log_prob(logits, pi_task, nc.task_weight, planned, mb["actions"])
         ratio = torch.exp(logp - mb["logprobs"])
         losses = []
@@ -314,6 +319,8 @@ class NeuroTrainer(PPOTrainer):
                 adv = (adv - m) / (s + 1e-8)
             surr = torch.min(ratio * adv, ratio.clamp(1 - clip, 1 + clip) * adv)
             losses.append(-surr.mean())
+        if realize:  # the decision-focused task loss replaces the task stream's surrogate
+            losses[1] = realized
         value_loss = 0.5 * ((values - mb["returns"]) ** 2).mean()
         task_value_loss = 0.5 * ((task_values - mb["task_returns"]) ** 2).mean()
         logp_all = torch.log_softmax(logits, -1)
@@ -332,6 +339,8 @@ class NeuroTrainer(PPOTrainer):
             "clip_frac": ((ratio - 1).abs() > clip).float().mean().detach(),
             "logp_gap": gap.mean().detach() if gap.numel() else torch.zeros(()),
         }
+        if realize:
+            logs["task_realized"] = realized.detach()
         return losses[0], losses[1], shared, logs
 
     def _epochs(self, clip: float, adv_mean: float, adv_std: float, sums: dict[str, float]) -> None:
@@ -354,9 +363,7 @@ class NeuroTrainer(PPOTrainer):
                 else:
                     self._aggregate(l_env, l_task, shared, params)
                     logs["picnn_env_grad"], logs["picnn_task_grad"] = self.last_picnn_grad
-                    weights = getattr(self.aggregator, "last_weights", None)
-                    if weights is None:
-                        weights = torch.as_tensor(self.nc.weights)
+                    weights = self.last_weights
                 gn = torch.nn.utils.clip_grad_norm_(params, cfg.max_grad_norm)
                 self.optimizer.step()
                 logs["loss"] = (l_env + l_task + shared).detach()
@@ -384,7 +391,17 @@ class NeuroTrainer(PPOTrainer):
         ids = {id(p) for p in self.policy.picnn.parameters()}
         sel = torch.cat([torch.full((p.numel(),), id(p) in ids, dtype=torch.bool) for p in params])
         self.last_picnn_grad = stacked[:, sel].norm(dim=1).detach()
-        direction = self.aggregator.combine(stacked)
+        if not bool(stacked[1].any()):
+            # an objective without gradient (the realized loss under ETO) is left out: the
+            # min-norm point of {g, 0} is 0 and GVM would stop all learning
+            w_env = (float(self.aggregator.weights[0])
+                     if isinstance(self.aggregator, WeightedSum) else 1.0)
+            direction = stacked[0] * w_env
+            self.last_weights = torch.tensor([w_env, 0.0])
+        else:
+            direction = self.aggregator.combine(stacked)
+            w = getattr(self.aggregator, "last_weights", None)
+            self.last_weights = torch.as_tensor(self.nc.weights) if w is None else w
         gs = torch.autograd.grad(shared, params, allow_unused=True)
         offset = 0
         for p, g in zip(params, gs, strict=True):
