@@ -50,7 +50,7 @@ EVAL_ONLY = ("seeds", "eval_splits", "eval_episodes", "eval_deterministic", "ren
 #: baselines' existing run folders still resume)
 NEURO_KEYS = ("task_weight", "alpha", "plan_E", "plan_cell", "plan_tau", "plan_every",
               "plan_temperature", "plan_outside", "planner", "aggregator", "act_planner",
-              "ablation")
+              "ablation", "task_objective")
 
 
 @dataclass(frozen=True)
@@ -146,6 +146,10 @@ class NavigationConfig:
     tie-broken vertex plans differ from the smoothed ones: 70-78 % of samples clipped)."""
     ablation: Literal["none", "nominal_planner", "eto"] = "none"
     """NeuRO only: the full agent, the nominal planner (point forecast), or ETO (no task gradient)."""
+    task_objective: Literal["potential", "realized"] = "potential"
+    """NeuRO only: the second objective beside the env surrogate: the PPO surrogate of the
+    potential-based task stream, or the plans' realized search cost at the true target cells
+    through the LP (decision-focused; NeuroConfig.task_objective)."""
 
     def __post_init__(self) -> None:
         if self.agent not in AGENTS and self.agent != NEURO_AGENT:
@@ -261,6 +265,7 @@ class NavigationConfig:
             aggregator=self.aggregator,
             act_smoothed=self.act_planner == "smoothed",
             ablation=self.ablation,
+            task_objective=self.task_objective,
         )
 
     def training_meta(self, seed: int) -> dict[str, Any]:

@@ -62,6 +62,8 @@ def test_neuro_keys_are_validated_and_stay_out_of_baseline_metas() -> None:
     assert neuro.neuro().act_smoothed  # the default: PPO's ratio is 1 at an update's start
     assert not NavigationConfig(agent="neuro", act_planner="game").neuro().act_smoothed
     assert NavigationConfig(agent="neuro", ablation="eto").neuro().ablation == "eto"
+    assert NavigationConfig(agent="neuro", task_objective="realized").neuro().task_objective \
+        == "realized"
     with pytest.raises(ValueError, match="task_weight"):
         NavigationConfig(agent="neuro", task_weight=1.5)
     with pytest.raises(ValueError, match="plan_E"):
