@@ -83,6 +83,11 @@ ARMS: dict[str, tuple[str, dict[str, Any] | None]] = {
     "neuro_realized_gvm": ("neuro", {"task_objective": "realized"}),
     "nominal_planner_realized": ("neuro", {"task_objective": "realized", "aggregator": "weighted",
                                            "ablation": "nominal_planner"}),
+    # the same on planning cells of 3 x 3 env cells (the grid covers 9 x 9 cells of the 15 x 15
+    # crop, so the true target is in the grid, and carries a task gradient, far more often);
+    # FOUND's success radius is then the agent's own planning cell (the domain's rule)
+    "neuro_realized_cell3": ("neuro", {"task_objective": "realized", "aggregator": "weighted",
+                                       "cell": 3, "success_radius": 0}),
 }
 SPLITS = ("test", "test_family")
 NEURO_LOG = ("coverage", "calib_q", "picnn_task_grad", "picnn_env_grad", "sets_informative",
