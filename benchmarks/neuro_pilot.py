@@ -24,7 +24,10 @@ network, PPO defaults):
 - ``neuro_realized`` (weighted 0.8 / 0.2) and ``neuro_realized_gvm``: the decision-focused task
   objective (``NeuroConfig.task_objective="realized"``: the plans' realized search cost at the
   true target cells, through the LP) instead of the potential stream's surrogate, which has zero
-  advantage with an exact critic; ``nominal_planner_realized``: its nominal-planner ablation.
+  advantage with an exact critic; ``nominal_planner_realized``: its nominal-planner ablation;
+  ``neuro_realized_cell3``: ``neuro_realized`` on planning cells of 3 x 3 env cells (the 3 x 3
+  grid then covers 9 x 9 env cells, so the true target is in the grid, where the realized cost
+  depends on the plan, far more often), with FOUND's success radius the agent's own cell.
 
 The seed varies the network initialisation, the env episodes and the action sampling; every
 arm sees the same seeds. Cells are resumable (``<out stem>_run/<arm>_seed<S>/`` checkpoints
