@@ -142,12 +142,22 @@ def run_cell(arm: str, seed: int, args: argparse.Namespace) -> tuple[dict, list[
     return row, rows
 
 
+def paired_interval(diffs: list[float], level: float = 0.95) -> str:
+    """Mean of per-seed paired differences with its Student-t interval over seeds."""
+    from scipy import stats
+
+    v = np.asarray(diffs, dtype=float)
+    half = stats.t.ppf(0.5 + level / 2, len(v) - 1) * v.std(ddof=1) / np.sqrt(len(v))
+    return f"{v.mean():+.3f} [{v.mean() - half:+.3f}, {v.mean() + half:+.3f}]"
+
+
 def report(args: argparse.Namespace) -> str:
     rows = read_rows(args.out)
     curves = read_rows(args.out.with_name(args.out.stem + "_curves.csv"))
     base = {int(r["seed"]): r for r in rows if r["arm"] == "oracleegomap"}
     lines = ["| split | arm | seeds | frames/s (median update) | Success | SPL | Progress | "
-             "PPL | Success − OracleEgoMap, same seed | coverage (last 10 updates) |",
+             "PPL | Success − OracleEgoMap, same seed (mean, 95 % t-interval over seeds) | "
+             "coverage (last 10 updates) |",
              "|---|---|---|---|---|---|---|---|---|---|"]
     for split in SPLITS:
         for arm in ARMS:
@@ -162,6 +172,8 @@ def report(args: argparse.Namespace) -> str:
             diffs = [float(r[f"{split}_success"]) - float(base[int(r["seed"])][f"{split}_success"])
                      for r in rs if int(r["seed"]) in base and arm != "oracleegomap"]
             d = ", ".join(f"{x:+.3f}" for x in diffs) if diffs else "—"
+            if len(diffs) > 1:
+                d += f" (mean {paired_interval(diffs)})"
             cov = ms("last10_coverage") if arm != "oracleegomap" else "—"
             lines.append(f"| {split} | {arm} | {len(rs)} | {ms('median_update_fps')} | "
                          f"{ms(f'{split}_success')} | {ms(f'{split}_spl')} | "
