@@ -143,10 +143,15 @@ def run_cell(arm: str, seed: int, args: argparse.Namespace) -> tuple[dict, list[
 
 
 def paired_interval(diffs: list[float], level: float = 0.95) -> str:
-    """Mean of per-seed paired differences with its Student-t interval over seeds."""
+    """Mean of per-seed paired differences with its Student-t interval over seeds (none when
+    fewer than two seeds, or when every seed's difference is the same: a zero-width interval
+    would claim a certainty that two or three equal values do not give)."""
     from scipy import stats
 
     v = np.asarray(diffs, dtype=float)
+    if len(v) < 2 or np.ptp(v) == 0:
+        why = "one seed" if len(v) < 2 else "all seeds equal"
+        return f"{v.mean():+.3f} (no interval: {why})"
     half = stats.t.ppf(0.5 + level / 2, len(v) - 1) * v.std(ddof=1) / np.sqrt(len(v))
     return f"{v.mean():+.3f} [{v.mean() - half:+.3f}, {v.mean() + half:+.3f}]"
 
