@@ -22,6 +22,7 @@ used there).
 from __future__ import annotations
 
 import argparse
+import inspect
 import json
 import sys
 from pathlib import Path
@@ -95,9 +96,12 @@ def recalibrate(domain: StorageDomain, run_dir: Path, cell: Cell) -> dict[str, A
     model.eval()
     members: dict[str, torch.Tensor] = {}
     cfg = domain.config
+    # older checkouts (before per-member decision metrics) take no ``members``
+    extra = ({"members": members}
+             if "members" in inspect.signature(evaluate_with_losses).parameters else {})
     m, losses = evaluate_with_losses(
         model, task, splits, cell.alpha, decision="online",
-        online={"gamma": cfg.online_gamma, "window": cfg.online_window}, members=members)
+        online={"gamma": cfg.online_gamma, "window": cfg.online_window}, **extra)
     m.update(domain.extra_metrics(cell.set, model, splits, cell.alpha, task))
     method = f"{cell.method}_online"
     tbro.io.atomic_write_csv(loss_file(run_dir, method, cell.set, cell.alpha, cell.seed),
