@@ -188,19 +188,44 @@ class SupervisedConfig:
             raise ValueError(f"lr and e2e_lr must be positive, got {self.lr}, {self.e2e_lr}")
 
 
+#: suffix of an E2E method decided with online recalibration: ``e2e_online`` is the model of
+#: ``e2e`` (trained once and shared: the online cell waits for the ``e2e`` cell of the same
+#: grid) with member t's threshold from :class:`tbro.OnlineConformal`, as ``eto_online`` is to
+#: ``eto``.
+ONLINE_SUFFIX = "_online"
+_E2E_METHODS = {"e2e": "weighted", **{f"e2e_{a}": a for a in AGGREGATORS if a != "weighted"}}
 #: method name -> aggregator used by E2E (None: no E2E training); derived from the one aggregator
 #: registry: ``e2e`` is the weighted sum, ``e2e_NAME`` every other aggregator in
-#: :data:`tbro.aggregators.AGGREGATORS`. The baselines: ``eto`` (robust over the ETO model's
-#: calibrated set), ``nominal`` (the ETO model's point forecast, no set, no robustness) and
-#: ``oracle`` (perfect foresight: the nominal problem at the true data).
-#: ``eto_online`` is ``eto`` with the threshold recalibrated online as test days arrive
-#: (:class:`tbro.OnlineConformal`, settings ``online_gamma`` / ``online_window``).
+#: :data:`tbro.aggregators.AGGREGATORS`, each also as ``<method>_online``. The baselines:
+#: ``eto`` (robust over the ETO model's calibrated set), ``nominal`` (the ETO model's point
+#: forecast, no set, no robustness) and ``oracle`` (perfect foresight: the nominal problem at
+#: the true data). ``eto_online`` is ``eto`` with the threshold recalibrated online as test days
+#: arrive (:class:`tbro.OnlineConformal`, settings ``online_gamma`` / ``online_window``).
 METHODS: dict[str, str | None] = {"eto": None, "eto_online": None, "nominal": None, "oracle": None,
-                                  "e2e": "weighted",
-                                  **{f"e2e_{a}": a for a in AGGREGATORS if a != "weighted"}}
-#: how each non-E2E method decides (E2E methods decide robustly)
+                                  **_E2E_METHODS,
+                                  **{m + ONLINE_SUFFIX: a for m, a in _E2E_METHODS.items()}}
+#: how each non-E2E method decides (E2E methods decide robustly, ``*_online`` ones online)
 BASELINE_DECISIONS = {"eto": "robust", "eto_online": "online", "nominal": "nominal",
                       "oracle": "oracle"}
+
+
+def method_decision(method: str) -> str:
+    """How ``method``'s cells decide: ``robust``, ``online``, ``nominal`` or ``oracle``."""
+    if method not in METHODS:
+        raise ValueError(f"method must be one of {list(METHODS)}, got {method!r}")
+    if method in BASELINE_DECISIONS:
+        return BASELINE_DECISIONS[method]
+    return "online" if method.endswith(ONLINE_SUFFIX) else "robust"
+
+
+def trained_method(method: str) -> str:
+    """The method whose model ``method``'s cells use: ``eto`` for the baselines, the E2E method
+    without ``_online`` for the online E2E variants, else ``method`` itself."""
+    if method not in METHODS:
+        raise ValueError(f"method must be one of {list(METHODS)}, got {method!r}")
+    if method in BASELINE_DECISIONS:
+        return "eto"
+    return method.removesuffix(ONLINE_SUFFIX)
 
 
 class SupervisedDomain(Domain):

@@ -27,7 +27,13 @@ import torch
 from tqdm.auto import tqdm
 
 from tbro.config import from_dict, to_dict
-from tbro.domain import BASELINE_DECISIONS, DataSplits, SupervisedDomain
+from tbro.domain import (
+    BASELINE_DECISIONS,
+    DataSplits,
+    SupervisedDomain,
+    method_decision,
+    trained_method,
+)
 from tbro.errors import TbroError
 from tbro.executors import Done, make_executor
 from tbro.io import atomic_torch_save, atomic_write_csv, atomic_write_json, load_checkpoint
@@ -74,7 +80,16 @@ class Cell:
     def model_stem(self) -> str:
         if self.method in BASELINE_DECISIONS:  # baselines use the ETO model as it is
             return f"eto_{self.set}_seed{self.seed}"
-        return f"{self.method}_{self.set}_a{self.alpha}_seed{self.seed}"
+        # an online E2E variant shares the model of its E2E method
+        return f"{trained_method(self.method)}_{self.set}_a{self.alpha}_seed{self.seed}"
+
+    @property
+    def trained_by(self) -> Cell | None:
+        """The cell of the same grid point that trains this cell's E2E model, when another
+        (``e2e`` for ``e2e_online``); None otherwise."""
+        if self.method in BASELINE_DECISIONS or trained_method(self.method) == self.method:
+            return None
+        return Cell(self.seed, self.set, trained_method(self.method), self.alpha)
 
 
 def grid(config: Any) -> list[Cell]:
@@ -189,10 +204,10 @@ def cell_job(spec: DomainSpec | None, domain: SupervisedDomain | None, cell: Cel
     splits, task = ctx.splits(cell.seed), ctx.task(cell.seed)
     eto = _load(dom.make_predictor(cell.set, splits), models / f"eto_{cell.set}_seed{cell.seed}.pt")
     model = eto
-    decision = BASELINE_DECISIONS.get(cell.method, "robust")
+    decision = method_decision(cell.method)
     selection: dict[str, Any] = {}
     if cell.method not in BASELINE_DECISIONS:
-        candidates = dom.e2e_candidates(cell.method, cell.seed, cell.alpha)
+        candidates = dom.e2e_candidates(trained_method(cell.method), cell.seed, cell.alpha)
         best_val, model = float("inf"), None
         for i, cfg in enumerate(candidates):
             stem = cell.model_stem if len(candidates) == 1 else f"{cell.model_stem}_c{i}"
@@ -313,6 +328,8 @@ def run_experiment(domain: SupervisedDomain, run_dir: str | Path, progress: bool
     waiting: dict[tuple[int, str], list[Cell]] = {}
     for c in todo:
         waiting.setdefault((c.seed, c.set), []).append(c)
+    scheduled = set(todo)  # an online E2E cell waits for the cell training its model ...
+    after: dict[Cell, list[Cell]] = {}  # ... (when that one is to run too): trainer -> waiting
     with make_executor(executor, workers, address) as ex:
         bar = tqdm(total=len(todo), desc=f"{domain.name} cells", disable=not progress or not todo)
         for seed, kind in waiting:
@@ -337,11 +354,21 @@ def run_experiment(domain: SupervisedDomain, run_dir: str | Path, progress: bool
                         continue
                     record(d, f"eto seed{seed}/{kind}")
                     for c in deps:
-                        ex.submit(("cell", c), cell_job, spec, local, c, str(run_dir),
-                                  progress and inline, threads)
+                        if c.trained_by in scheduled:  # its model is being trained: wait
+                            after.setdefault(c.trained_by, []).append(c)
+                        else:
+                            ex.submit(("cell", c), cell_job, spec, local, c, str(run_dir),
+                                      progress and inline, threads)
                     continue
                 cell = d.key[1]
                 bar.update(1)
+                for c in after.pop(cell, []):  # cells sharing this cell's E2E model
+                    if d.ok:
+                        ex.submit(("cell", c), cell_job, spec, local, c, str(run_dir),
+                                  progress and inline, threads)
+                    else:
+                        failures[c.name] = f"the cell training its model ({cell.name}) failed"
+                        bar.update(1)
                 if not d.ok:
                     failures[cell.name] = d.error or ""
                 elif d.result["row"].get("code_hash") != prov["code_hash"]:

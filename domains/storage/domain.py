@@ -339,7 +339,8 @@ def plot_coverage_vs_alpha(summary: pd.DataFrame, path: Path) -> bool:
         return False
     plt = pyplot()
     colors = {k: f"C{i}" for i, k in enumerate(SET_KINDS)}
-    styles = {"eto": ("--", "s"), "eto_online": (":", "^"), "e2e": ("-", "o")}
+    styles = {"eto": ("--", "s"), "eto_online": (":", "^"), "e2e": ("-", "o"),
+              "e2e_online": (":", "o")}
     fig, ax = plt.subplots(figsize=(6.5, 4.2))
     for (kind, method), g in rows.groupby(["set", "method"], sort=True):
         g = g.sort_values("alpha")

@@ -167,3 +167,65 @@ def test_e2e_candidates_are_selected_on_validation(tmp_path):
     assert row["val_task_loss"] == pytest.approx(vals[best])
     with pytest.raises(ValueError, match="e2e_w_preds"):
         tbro.SupervisedConfig(e2e_w_preds=(1.5,))
+
+
+def test_online_e2e_shares_the_e2e_model_and_waits_for_it(tmp_path, monkeypatch):
+    """``e2e_online`` is the ``e2e`` model (trained once, by the ``e2e`` cell, even when listed
+    first) decided with online recalibration; its row is that evaluation."""
+    import tbro.experiment as experiment
+    from tbro.training.trainers import evaluate_with_losses
+
+    calls = []
+    real = experiment._train_e2e
+
+    def spy(eto, task, splits, cfg, models, stem, progress, desc):
+        calls.append((stem, (models / f"{stem}.pt").exists(), desc))
+        return real(eto, task, splits, cfg, models, stem, progress, desc)
+
+    monkeypatch.setattr(experiment, "_train_e2e", spy)
+    over = {"sets": ("box",), "alphas": (0.2,), "methods": ("eto", "e2e_online", "e2e"),
+            "e2e_epochs": 2}
+    out = _run(tmp_path, "run", "inline", **over)
+    assert [c[:2] for c in calls] == [("e2e_box_a0.2_seed0", False), ("e2e_box_a0.2_seed0", True)]
+    assert calls[0][2].startswith("e2e box")  # the e2e cell trained it, the online one loaded it
+    jobs = list(pd.read_csv(out / "timings.csv")["job"])
+    assert jobs.index("seed0/box/e2e/a0.2") < jobs.index("seed0/box/e2e_online/a0.2")
+    assert not list((out / "models").glob("e2e_online*"))
+    rows = pd.read_csv(out / "results.csv").set_index("method")
+    dom = Newsvendor.from_preset("quick", {**SMALL, **over})
+    splits = dom.data(0)
+    model = experiment._load(dom.make_predictor("box", splits),
+                             out / "models" / "e2e_box_a0.2_seed0.pt")
+    online = {"gamma": dom.config.online_gamma, "window": dom.config.online_window}
+    m, _ = evaluate_with_losses(model, dom.task(splits), splits, 0.2, decision="online",
+                                online=online)
+    assert rows.loc["e2e_online", "task_loss"] == pytest.approx(m["task_loss"], rel=1e-12)
+    assert rows.loc["e2e_online", "coverage"] == pytest.approx(m["coverage"], abs=1e-12)
+    m_split, _ = evaluate_with_losses(model, dom.task(splits), splits, 0.2)
+    assert rows.loc["e2e", "task_loss"] == pytest.approx(m_split["task_loss"], rel=1e-12)
+
+
+def test_online_e2e_fails_with_the_cell_training_its_model(tmp_path):
+    class NoE2E(Newsvendor):
+        def e2e_candidates(self, method, seed, alpha):
+            raise RuntimeError("no E2E today")
+
+    over = {"sets": ("box",), "alphas": (0.2,), "methods": ("eto", "e2e", "e2e_online")}
+    with pytest.raises(tbro.IncompleteGridError) as info:
+        _run(tmp_path, "run", "inline", domain=NoE2E, **over)
+    assert "no E2E today" in info.value.failures["seed0/box/e2e/a0.2"]
+    assert "seed0/box/e2e/a0.2" in info.value.failures["seed0/box/e2e_online/a0.2"]
+    assert list(pd.read_csv(tmp_path / "run" / "results.csv")["method"]) == ["eto"]
+
+
+def test_method_decision_and_trained_method():
+    from tbro.domain import METHODS, method_decision, trained_method
+
+    assert method_decision("e2e_online") == "online" and trained_method("e2e_online") == "e2e"
+    assert method_decision("e2e_gvm_online") == "online"
+    assert trained_method("e2e_gvm_online") == "e2e_gvm"
+    assert method_decision("e2e") == "robust" and trained_method("e2e") == "e2e"
+    assert method_decision("eto_online") == "online" and trained_method("eto_online") == "eto"
+    assert method_decision("nominal") == "nominal" and METHODS["e2e_online"] == "weighted"
+    with pytest.raises(ValueError, match="method"):
+        method_decision("e2e_offline")
