@@ -40,7 +40,14 @@ import tbro  # noqa: E402
 from tbro.config import from_dict, to_dict  # noqa: E402
 from tbro.domain import METHODS  # noqa: E402
 from tbro.experiment import GRID_FIELDS, Cell  # noqa: E402
-from tbro.report import format_paired, loss_file, paired_differences, write_table  # noqa: E402
+from tbro.report import (  # noqa: E402
+    format_paired,
+    loss_file,
+    paired_differences,
+    pyplot,
+    save_figure,
+    write_table,
+)
 from tbro.training.trainers import evaluate_with_losses  # noqa: E402
 from tbro_domains.storage.domain import StorageDomain  # noqa: E402
 
@@ -122,6 +129,30 @@ def coverage_table(rows: pd.DataFrame, method: str) -> pd.DataFrame:
                          "seeds": g["seed"].nunique()}).reset_index()
 
 
+def plot_coverage(table: pd.DataFrame, path: Path) -> None:
+    """Coverage (mean ± std over seeds) against α per set: split conformal (solid) vs online
+    (dotted), ETO (squares) and E2E (circles), with the target 1 − α."""
+    plt = pyplot()
+    kinds = sorted(set(table["set"]))
+    fig, axes = plt.subplots(1, len(kinds), figsize=(4.2 * len(kinds), 3.6), squeeze=False)
+    for ax, kind in zip(axes[0], kinds, strict=True):
+        g = table[table["set"] == kind]
+        for method, grp in g.groupby("method", sort=True):
+            grp = grp.sort_values("alpha")
+            online = method.endswith("_online")
+            ax.errorbar(grp["alpha"], grp["coverage"], yerr=grp["coverage_std"].fillna(0.0),
+                        ls=":" if online else "-", marker="s" if method.startswith("eto") else "o",
+                        capsize=3, label=method)
+        a = sorted(set(g["alpha"]))
+        ax.plot(a, [1 - x for x in a], color="k", lw=0.8, label="target 1 − α")
+        ax.set_title(f"{kind}: test coverage under the shift")
+        ax.set_xlabel("α")
+        ax.set_ylabel("coverage")
+        ax.legend(fontsize=7)
+    fig.tight_layout()
+    save_figure(fig, path)
+
+
 def markdown(table: pd.DataFrame) -> str:
     """A plain markdown table (4 significant digits)."""
     cols = list(table.columns)
@@ -181,6 +212,7 @@ def main(argv: list[str] | None = None) -> int:
                 "per-day differences of realised cost (chronological test days x seeds)\n\n"
                 + "\n\n".join(text) + "\n\nCoverage and task loss per method (mean, std, "
                 "seeds):\n\n" + markdown(cov))
+    plot_coverage(cov, out.with_name(out.stem + "_coverage_vs_alpha.png"))
     print(cov.to_string())
     return 0
 

@@ -66,6 +66,7 @@ def test_e2e_online_rows_and_losses(bench: Path):
     assert 0.0 <= r["coverage"] <= 1.0 and r["n"] == len(losses)
     paired = pd.read_csv(bench.with_name("bench_online_paired.csv"))
     assert set(paired["baseline"]) == {"e2e", "eto_online"}
+    assert bench.with_name("bench_online_coverage_vs_alpha.png").stat().st_size > 0
     # a rerun skips the finished cell
     assert main(["--csv", str(bench)]) == 0
     assert len(pd.read_csv(bench.with_name("bench_online.csv"))) == 1
