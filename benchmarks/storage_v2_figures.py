@@ -1,0 +1,174 @@
+"""Storage v2 overview: task loss and coverage against α, per set, every method, one figure each.
+
+Reads finished storage benchmark tables (one per set kind, each with its ``<stem>_online.csv``
+from ``storage_online_recalibration.py`` when there is one) and draws, one panel per set, the
+realised cost and the test coverage (mean ± std over seeds) against α for perfect foresight,
+the nominal dispatch, ETO and E2E, split conformal (solid) vs online recalibration (dotted).
+Nothing is recomputed: the numbers are the rows' own. Each panel comes from one code version —
+a table whose rows carry more than one ``code_hash`` is refused — and names its commit; panels
+of different sets may come from different commits (the tables were run from different frozen
+checkouts), which the titles say, so compare methods within a panel, not numbers across panels.
+
+    python benchmarks/storage_v2_figures.py
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import pandas as pd
+
+REPO = Path(__file__).resolve().parents[1]
+if str(REPO) not in sys.path:
+    sys.path.insert(0, str(REPO))
+
+from tbro.report import pyplot, save_figure, write_table  # noqa: E402
+
+RESULTS = REPO / "benchmarks" / "results"
+DEFAULT_TABLES = {
+    "box_add": RESULTS / "storage_e2e_selected_box_add.csv",
+    "box_cqr": RESULTS / "storage_e2e_selected_box_cqr_v2.csv",
+    "picnn": RESULTS / "storage_e2e_selected_picnn.csv",
+    "ellipsoid": RESULTS / "storage_e2e_selected_ellipsoid.csv",
+}
+METHOD_ORDER = ("oracle", "nominal", "eto", "eto_online", "e2e", "e2e_online")
+STYLE = {
+    "oracle": dict(color="k", marker="*", ls="--"),
+    "nominal": dict(color="tab:gray", marker="D", ls="-"),
+    "eto": dict(color="tab:green", marker="s", ls="-"),
+    "eto_online": dict(color="tab:green", marker="s", ls=":"),
+    "e2e": dict(color="tab:blue", marker="o", ls="-"),
+    "e2e_online": dict(color="tab:blue", marker="o", ls=":"),
+}
+#: methods that have a set (and so a coverage)
+SET_METHODS = ("eto", "eto_online", "e2e", "e2e_online")
+
+
+def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--table", action="append", default=[], metavar="SET=CSV",
+                   help="a set kind and its benchmark table (repeatable; default: the four "
+                   "storage_e2e_selected_* tables)")
+    p.add_argument("--out-prefix", default=str(RESULTS / "storage_v2"),
+                   help="output prefix: <prefix>_overview.md/.csv/.json, <prefix>_task_loss_vs_alpha.png, "
+                   "<prefix>_coverage_vs_alpha.png")
+    return p.parse_args(argv)
+
+
+def parse_tables(specs: list[str]) -> dict[str, Path]:
+    """``SET=CSV`` pairs, or the default tables when none are given."""
+    if not specs:
+        return dict(DEFAULT_TABLES)
+    out: dict[str, Path] = {}
+    for spec in specs:
+        kind, sep, path = spec.partition("=")
+        if not sep or not kind or not path:
+            raise SystemExit(f"--table must be SET=CSV, got {spec!r}")
+        out[kind] = Path(path)
+    return out
+
+
+def load_set(kind: str, csv: Path) -> pd.DataFrame:
+    """The set's rows: the table's (only ``set == kind``) plus its ``_online.csv`` if present;
+    refuses a mix of code versions or a table without the set."""
+    if not csv.exists():
+        raise SystemExit(f"{csv} not found (--table {kind}=...)")
+    frames = [pd.read_csv(csv)]
+    online = csv.with_name(csv.stem + "_online.csv")
+    if online.exists():
+        frames.append(pd.read_csv(online))
+    rows = pd.concat(frames, ignore_index=True)
+    rows = rows[(rows["set"] == kind) & (rows["failed"].astype(str).str.lower() != "true")]
+    if rows.empty:
+        raise SystemExit(f"{csv} has no finished rows of set {kind!r}")
+    hashes = sorted(set(rows["code_hash"].astype(str)))
+    if len(hashes) > 1:
+        raise SystemExit(f"{kind}: rows of {len(hashes)} code versions ({', '.join(hashes)}) in "
+                         f"{csv} (+ its _online.csv); rerun them at one commit")
+    dup = rows.duplicated(["method", "alpha", "seed"])
+    if dup.any():
+        raise SystemExit(f"{kind}: duplicate (method, alpha, seed) rows in {csv}")
+    return rows
+
+
+def overview(tables: dict[str, Path]) -> pd.DataFrame:
+    """Mean ± std over seeds of task loss and coverage per (set, α, method), with the commit."""
+    out = []
+    for kind, csv in tables.items():
+        rows = load_set(kind, csv)
+        commit = str(rows["commit"].iloc[0])[:10]
+        for (alpha, method), g in rows.groupby(["alpha", "method"], sort=True):
+            out.append({
+                "set": kind, "alpha": float(alpha), "method": method, "seeds": len(g),
+                "task_loss": g["task_loss"].mean(), "task_loss_std": g["task_loss"].std(ddof=1),
+                "coverage": g["coverage"].mean() if method in SET_METHODS else float("nan"),
+                "coverage_std": (g["coverage"].std(ddof=1) if method in SET_METHODS
+                                 else float("nan")),
+                "commit": commit,
+            })
+    table = pd.DataFrame(out)
+    order = {m: i for i, m in enumerate(METHOD_ORDER)}
+    table["_o"] = table["method"].map(lambda m: order.get(m, len(order)))
+    return table.sort_values(["set", "alpha", "_o"]).drop(columns="_o").reset_index(drop=True)
+
+
+def markdown(table: pd.DataFrame) -> str:
+    lines = ["Storage v2 overview: realised cost ($/day, negative = profit) and test coverage, "
+             "mean ± std over seeds, chronological split. Each set's rows come from one commit; "
+             "do not compare numbers across sets of different commits.", "",
+             "| set | commit | α | method | seeds | task loss | coverage |", "|---|---|---|---|---|---|---|"]
+    for r in table.itertuples():
+        tl = f"{r.task_loss:.2f}" + ("" if pd.isna(r.task_loss_std) else f" ± {r.task_loss_std:.2f}")
+        if pd.isna(r.coverage):
+            cov = "—"
+        else:
+            cov = f"{r.coverage:.3f}" + ("" if pd.isna(r.coverage_std)
+                                         else f" ± {r.coverage_std:.3f}")
+        lines.append(f"| {r.set} | `{r.commit}` | {r.alpha:g} | {r.method} | {r.seeds} | {tl} | "
+                     f"{cov} |")
+    return "\n".join(lines) + "\n"
+
+
+def plot(table: pd.DataFrame, metric: str, path: Path) -> None:
+    """One panel per set: ``metric`` against α per method (mean ± std over seeds)."""
+    plt = pyplot()
+    kinds = list(dict.fromkeys(table["set"]))
+    fig, axes = plt.subplots(1, len(kinds), figsize=(4.2 * len(kinds), 3.8), squeeze=False)
+    for ax, kind in zip(axes[0], kinds, strict=True):
+        g = table[table["set"] == kind]
+        for method in METHOD_ORDER:
+            m = g[g["method"] == method].sort_values("alpha")
+            if m.empty or (metric == "coverage" and method not in SET_METHODS):
+                continue
+            ax.errorbar(m["alpha"], m[metric], yerr=m[f"{metric}_std"].fillna(0.0), capsize=3,
+                        label=method, **STYLE[method])
+        a = sorted(set(g["alpha"]))
+        if metric == "coverage":
+            ax.plot(a, [1 - x for x in a], color="k", lw=0.8, label="target 1 − α")
+        ax.set_xscale("log")
+        ax.set_xticks(a, [f"{x:g}" for x in a])
+        ax.minorticks_off()
+        ax.set_title(f"{kind} (commit {g['commit'].iloc[0][:7]})", fontsize=10)
+        ax.set_xlabel("α")
+        ax.set_ylabel("realised cost $/day" if metric == "task_loss" else "test coverage")
+        ax.legend(fontsize=7)
+    fig.tight_layout()
+    save_figure(fig, path)
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parse_args(argv)
+    table = overview(parse_tables(args.table))
+    prefix = Path(args.out_prefix)
+    prefix.parent.mkdir(parents=True, exist_ok=True)
+    write_table(prefix.with_name(prefix.name + "_overview.md"), table, markdown(table))
+    plot(table, "task_loss", prefix.with_name(prefix.name + "_task_loss_vs_alpha.png"))
+    plot(table, "coverage", prefix.with_name(prefix.name + "_coverage_vs_alpha.png"))
+    print(markdown(table))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

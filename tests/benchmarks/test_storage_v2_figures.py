@@ -1,0 +1,100 @@
+"""benchmarks/storage_v2_figures.py: the overview's numbers are the rows' own means and stds over
+seeds (the online rows included), it refuses mixed code versions and duplicates, and it draws
+both figures."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "benchmarks"))
+from storage_v2_figures import load_set, main, overview, parse_tables  # noqa: E402
+
+
+def rows(kind: str, code: str = "c0de", seeds: tuple[int, ...] = (0, 1, 2)) -> pd.DataFrame:
+    """A benchmark table's rows: every method at α 0.1 and 0.2, task loss and coverage made
+    from (method, α, seed) so the expected means are known."""
+    out = []
+    for a in (0.1, 0.2):
+        for i, m in enumerate(("oracle", "nominal", "eto", "e2e")):
+            for s in seeds:
+                out.append({"seed": s, "set": kind, "method": m, "alpha": a,
+                            "task_loss": -10.0 * i - s - a, "coverage": 1 - a + 0.01 * s,
+                            "failed": False, "code_hash": code, "commit": "abcdef123456"})
+    return pd.DataFrame(out)
+
+
+def online_rows(kind: str, code: str = "c0de") -> pd.DataFrame:
+    return pd.DataFrame([{"seed": s, "set": kind, "method": "e2e_online", "alpha": 0.1,
+                          "task_loss": -5.0 * s, "coverage": 0.9 - 0.02 * s, "failed": False,
+                          "code_hash": code, "commit": "abcdef123456"} for s in (0, 1, 2)])
+
+
+def test_overview_equals_hand_computed_means(tmp_path: Path) -> None:
+    csv = tmp_path / "t.csv"
+    rows("box_add").to_csv(csv, index=False)
+    online_rows("box_add").to_csv(tmp_path / "t_online.csv", index=False)
+    table = overview({"box_add": csv})
+    e2e = table[(table.method == "e2e") & (table.alpha == 0.1)].iloc[0]
+    assert e2e.seeds == 3
+    assert e2e.task_loss == pytest.approx(np.mean([-30 - s - 0.1 for s in (0, 1, 2)]))
+    assert e2e.task_loss_std == pytest.approx(1.0)
+    assert e2e.coverage == pytest.approx(0.91)
+    on = table[table.method == "e2e_online"].iloc[0]
+    assert on.task_loss == pytest.approx(-5.0) and on.coverage == pytest.approx(0.88)
+    assert on.coverage_std == pytest.approx(0.02)
+    # methods without a set have no coverage; the order follows METHOD_ORDER
+    assert np.isnan(table[table.method == "nominal"].coverage).all()
+    assert list(table[table.alpha == 0.1].method) == ["oracle", "nominal", "eto", "e2e",
+                                                      "e2e_online"]
+    assert set(table.commit) == {"abcdef1234"}
+
+
+def test_other_sets_and_failed_rows_are_left_out(tmp_path: Path) -> None:
+    df = pd.concat([rows("box_add"), rows("picnn", code="other")])
+    df.loc[(df.set == "box_add") & (df.seed == 2), "failed"] = True
+    csv = tmp_path / "t.csv"
+    df.to_csv(csv, index=False)
+    got = load_set("box_add", csv)
+    assert set(got.set) == {"box_add"} and set(got.seed) == {0, 1}
+
+
+def test_refuses_mixed_code_versions(tmp_path: Path) -> None:
+    csv = tmp_path / "t.csv"
+    rows("box_add").to_csv(csv, index=False)
+    online_rows("box_add", code="newer").to_csv(tmp_path / "t_online.csv", index=False)
+    with pytest.raises(SystemExit, match="2 code versions"):
+        load_set("box_add", csv)
+
+
+def test_refuses_duplicates_missing_and_bad_spec(tmp_path: Path) -> None:
+    csv = tmp_path / "t.csv"
+    df = rows("box_add")
+    pd.concat([df, df.iloc[:1]]).to_csv(csv, index=False)
+    with pytest.raises(SystemExit, match="duplicate"):
+        load_set("box_add", csv)
+    with pytest.raises(SystemExit, match="not found"):
+        load_set("box_add", tmp_path / "missing.csv")
+    with pytest.raises(SystemExit, match="no finished rows"):
+        rows("picnn").to_csv(csv, index=False)
+        load_set("box_add", csv)
+    with pytest.raises(SystemExit, match="SET=CSV"):
+        parse_tables(["box_add"])
+
+
+def test_main_writes_table_and_figures(tmp_path: Path) -> None:
+    a, b = tmp_path / "a.csv", tmp_path / "b.csv"
+    rows("box_add").to_csv(a, index=False)
+    rows("picnn", code="other").to_csv(b, index=False)  # another set may be another commit
+    prefix = tmp_path / "out" / "v2"
+    assert main(["--table", f"box_add={a}", "--table", f"picnn={b}",
+                 "--out-prefix", str(prefix)]) == 0
+    for suffix in ("_overview.md", "_overview.csv", "_overview.json",
+                   "_task_loss_vs_alpha.png", "_coverage_vs_alpha.png"):
+        assert (prefix.parent / f"v2{suffix}").stat().st_size > 0
+    md = (prefix.parent / "v2_overview.md").read_text()
+    assert "| picnn | `abcdef1234` | 0.2 | e2e | 3 |" in md
