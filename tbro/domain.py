@@ -23,7 +23,7 @@ from tbro.data import AffineMap
 from tbro.layers import LayerResult
 from tbro.predictors import SetPredictor
 from tbro.task import NominalProblem, RobustTask
-from tbro.training import TrainConfig
+from tbro.training import SELECT_Q, TrainConfig
 
 SPLITS = ("train", "cal", "val", "test")
 
@@ -155,6 +155,10 @@ class SupervisedConfig:
     """E2E candidate prediction weights (task weight 1 − w_pred; empty: ``w_pred`` / ``w_task``)."""
     q_penalty: float = 0.0
     """E2E adds ``q_penalty · q²`` (q: the batch's conformal threshold) to the task loss."""
+    e2e_select_q: str = "cal"
+    """Where E2E's validation task loss takes its threshold: ``cal`` (the calibration split, as
+    every committed table) or ``val_split`` (half of the validation split, so that model
+    selection never reads the calibration split; see ``TrainConfig.select_q``)."""
 
     def __post_init__(self) -> None:
         bad = [m for m in self.methods if m not in METHODS]
@@ -184,6 +188,8 @@ class SupervisedConfig:
             raise ValueError(f"e2e_w_preds must lie in [0, 1], got {self.e2e_w_preds}")
         if not self.q_penalty >= 0:
             raise ValueError(f"q_penalty must be >= 0, got {self.q_penalty}")
+        if self.e2e_select_q not in SELECT_Q:
+            raise ValueError(f"e2e_select_q must be one of {SELECT_Q}, got {self.e2e_select_q!r}")
         if not (self.lr > 0 and self.e2e_lr > 0):
             raise ValueError(f"lr and e2e_lr must be positive, got {self.lr}, {self.e2e_lr}")
 
@@ -292,7 +298,7 @@ class SupervisedDomain(Domain):
                            lr=c.e2e_lr, weight_decay=c.weight_decay, alpha=alpha, w_pred=c.w_pred,
                            w_task=c.w_task, aggregator=METHODS[method],
                            patience=c.e2e_patience or c.patience, seed=seed,
-                           q_penalty=c.q_penalty)
+                           q_penalty=c.q_penalty, select_q=c.e2e_select_q)
 
     def e2e_candidates(self, method: str, seed: int, alpha: float) -> list[TrainConfig]:
         """The E2E configurations a cell tries (one unless ``e2e_lrs`` / ``e2e_w_preds`` are set)."""

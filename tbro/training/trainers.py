@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import abc
 import copy
+import dataclasses
 import math
 import time
 import warnings
@@ -51,6 +52,10 @@ class DecisionTask(Protocol):
         """Realised cost (B,) of the decisions in ``result`` under the true data ``y``."""
 
 
+#: where E2E's validation loss takes its conformal threshold (see ``TrainConfig.select_q``)
+SELECT_Q = ("cal", "val_split")
+
+
 @dataclass(frozen=True)
 class TrainConfig:
     """Hyper-parameters shared by both trainers (E2E uses ``w_pred``/``w_task``/``aggregator``).
@@ -59,6 +64,15 @@ class TrainConfig:
     for the best-on-validation model, so fine-tuning (E2E from ETO) never returns a model worse
     on validation than the one it started from. ``q_penalty``: E2E adds ``q_penalty · q²`` (q the
     batch's conformal threshold) to the task loss.
+
+    ``select_q``: where E2E's validation task loss (early stopping, best-on-validation, the
+    choice among candidates) takes its conformal threshold. ``"cal"`` — from the calibration
+    split, as the final evaluation does: then the selected model depends on the calibration
+    data, so the split-conformal guarantee of its final threshold no longer holds exactly
+    (selection can favour epochs whose calibration quantile happens to be low). ``"val_split"``
+    — from one half of the validation split (a fixed permutation), the task loss on the other
+    half: the calibration split is left to the final threshold alone. ``"cal"`` is the default
+    because every committed E2E table used it.
     """
 
     epochs: int = 20
@@ -74,9 +88,12 @@ class TrainConfig:
     grad_clip: float = 10.0
     keep_start: bool = True
     q_penalty: float = 0.0
+    select_q: str = "cal"
 
     def __post_init__(self) -> None:
         check_alpha(self.alpha)
+        if self.select_q not in SELECT_Q:
+            raise ValueError(f"select_q must be one of {SELECT_Q}, got {self.select_q!r}")
         for name in ("epochs", "batch_size", "patience"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
@@ -246,9 +263,27 @@ class E2ETrainer(_Trainer):
 
     @torch.no_grad()
     def _val_metric(self, model, splits):
+        if self.config.select_q == "val_split":
+            splits = validation_halves(splits, self.config.alpha)
         m = evaluate(model, self.task, splits, self.config.alpha, split="val",
                      batch_size=max(self.config.batch_size, 128))
         return m["task_loss"] if math.isfinite(m["task_loss"]) else math.inf
+
+
+def validation_halves(splits: DataSplits, alpha: float) -> DataSplits:
+    """``splits`` with ``cal`` and ``val`` replaced by the two halves of the validation split
+    (a fixed permutation): a threshold from the first half, the loss on the second, so that
+    model selection never reads the calibration split."""
+    Xv, Yv = splits.val
+    n = len(Xv)
+    half = n // 2
+    if half < 1 or math.ceil((half + 1) * (1 - alpha)) > half:
+        raise ValueError(f"select_q='val_split': half of the validation split ({half} of {n} "
+                         f"members) is too small for a finite conformal threshold at alpha = "
+                         f"{alpha}; use a larger validation split or select_q='cal'")
+    perm = torch.randperm(n, generator=torch.Generator().manual_seed(104_729))
+    a, b = perm[:half], perm[half:]
+    return dataclasses.replace(splits, cal=(Xv[a], Yv[a]), val=(Xv[b], Yv[b]))
 
 
 #: how a cell decides: over the calibrated set, at the point forecast (no set), or at the truth

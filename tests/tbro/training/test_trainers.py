@@ -1,6 +1,7 @@
 """Trainers: E2E improves the task loss it optimises, and resume reproduces the same run."""
 
 import copy
+import dataclasses
 import math
 
 import pytest
@@ -9,6 +10,7 @@ from newsvendor import Newsvendor
 
 import tbro
 from tbro import E2ETrainer, ETOTrainer, TrainConfig, evaluate
+from tbro.training import validation_halves
 
 
 @pytest.fixture(scope="module")
@@ -131,3 +133,54 @@ def test_stop_after_restores_the_best_state(setup, tmp_path):
     task = dom.task(splits)
     val = evaluate(m, task, splits, 0.2, split="val", batch_size=128)["task_loss"]
     assert val == pytest.approx(best["val"], rel=1e-9)
+
+
+def _with_cal(splits, scale):
+    """``splits`` with the calibration targets scaled (a different calibration split)."""
+    Xc, Yc = splits.cal
+    return dataclasses.replace(splits, cal=(Xc, Yc * scale))
+
+
+def test_select_q_val_split_never_reads_the_calibration_split(setup):
+    dom, splits, eto = setup
+    task = dom.task(splits)
+    other = _with_cal(splits, 3.0)  # another calibration split: other scores, another q
+    for select_q, same in (("val_split", True), ("cal", False)):
+        tr = E2ETrainer(task, TrainConfig(alpha=0.2, select_q=select_q), progress=False)
+        a, b = tr._val_metric(eto, splits), tr._val_metric(eto, other)
+        assert math.isfinite(a) and math.isfinite(b)
+        assert (a == b) is same, (select_q, a, b)
+
+
+def test_validation_halves_partition_the_validation_split(setup):
+    _, splits, _ = setup
+    halves = validation_halves(splits, 0.2)
+    Xv, _ = splits.val
+    got = torch.cat([halves.cal[0], halves.val[0]])
+    assert len(halves.cal[0]) == len(Xv) // 2 and len(got) == len(Xv)
+    # the same rows, each once: sort both by their first feature columns
+    key = lambda X: sorted(map(tuple, X.tolist()))  # noqa: E731
+    assert key(got) == key(Xv)
+    assert torch.equal(halves.test[0], splits.test[0]) and torch.equal(halves.train[0], splits.train[0])
+    again = validation_halves(splits, 0.2)
+    assert torch.equal(again.cal[0], halves.cal[0])  # a fixed permutation
+
+
+def test_select_q_val_split_refuses_a_too_small_validation_half(setup):
+    _, splits, _ = setup
+    Xv, Yv = splits.val
+    tiny = dataclasses.replace(splits, val=(Xv[:10], Yv[:10]))
+    with pytest.raises(ValueError, match="select_q='val_split'"):
+        validation_halves(tiny, 0.05)  # 5 members cannot give a 0.95 quantile
+    with pytest.raises(ValueError, match="select_q"):
+        TrainConfig(select_q="test")
+
+
+def test_domain_passes_e2e_select_q(setup):
+    dom, _, _ = setup
+    d = Newsvendor(tbro.from_dict(Newsvendor.Config, {"n_samples": 400,
+                                                      "e2e_select_q": "val_split"}))
+    assert d.train_config("e2e", 0, 0.1).select_q == "val_split"
+    assert dom.train_config("e2e", 0, 0.1).select_q == "cal"
+    with pytest.raises(ValueError, match="e2e_select_q"):
+        tbro.from_dict(Newsvendor.Config, {"e2e_select_q": "test"})
