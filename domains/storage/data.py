@@ -193,12 +193,14 @@ def split_indices(
     n_val: int = 210,
     test_frac: float = 0.2,
     shuffle: bool = False,
-    shuffle_seed: int = 100,
+    shuffle_seed: int | None = 100,
 ) -> SplitIndices:
     """The storage protocol's splits.
 
     Test: the last ``n_days - floor((1 - test_frac) n_days)`` days chronologically (438 of 2189), or
-    of a fixed permutation (``shuffle_seed``) when ``shuffle`` is set (no distribution shift).
+    of a permutation drawn with ``shuffle_seed`` when ``shuffle`` is set (no distribution shift):
+    the same test days for every ``seed`` by default; ``shuffle_seed=None`` draws them with
+    ``seed``, so the seed varies the test days too.
     The other days are permuted with ``seed`` and the first ``n_train`` become the training split,
     the next ``n_cal`` the calibration split. The validation split (early stopping) is carved out of
     the training split: its last ``n_val`` days after the permutation, so the model is fitted on
@@ -213,7 +215,8 @@ def split_indices(
         raise ValueError(f"n_val: must be in [0, n_train - 1), got {n_val} with n_train={n_train}")
     order = np.arange(n_days)
     if shuffle:
-        order = np.random.default_rng(shuffle_seed).permutation(n_days)
+        test_seed = seed if shuffle_seed is None else shuffle_seed
+        order = np.random.default_rng(test_seed).permutation(n_days)
     n_rest = int(np.floor((1.0 - test_frac) * n_days))
     rest, test = order[:n_rest], order[n_rest:]
     if n_train + n_cal > n_rest:

@@ -66,6 +66,9 @@ class StorageConfig(tbro.SupervisedConfig):
     """The PJM CSV (relative to the repo root); empty: ``$TBRO_PJM_DATA`` or ``../shared/data/pjm``."""
     shuffle: bool = False
     """Draw the test days at random instead of the last ``test_frac`` chronologically."""
+    shuffle_test_seed: int | None = 100
+    """Seed of the random test days (``shuffle`` only): the same days for every run seed by
+    default; ``null``: the run's seed, so each seed also draws its own test days."""
     n_train: int = 1400
     """Training days per seed (``n_val`` of them are held out for early stopping)."""
     n_cal: int = 351
@@ -156,7 +159,7 @@ class StorageDomain(tbro.SupervisedDomain):
         c: StorageConfig = self.config
         raw = self.raw_data()
         idx = split_indices(raw.n_days, int(seed), c.n_train, c.n_cal, c.n_val, c.test_frac,
-                            c.shuffle)
+                            c.shuffle, c.shuffle_test_seed)
         s = standardize_splits(raw, idx)
 
         def t(pair: tuple[np.ndarray, np.ndarray]) -> tuple[torch.Tensor, torch.Tensor]:

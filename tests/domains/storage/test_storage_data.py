@@ -103,6 +103,17 @@ def test_splits_protocol() -> None:
     sh3, sh4 = split_indices(2189, 3, shuffle=True), split_indices(2189, 4, shuffle=True)
     np.testing.assert_array_equal(sh3.test, sh4.test)
     assert len(sh3.test) == 438 and sh3.test.max() > 1751 and sh3.test.min() < 1000
+    # the default draw is the documented fixed one; None lets the run's seed draw the test days
+    np.testing.assert_array_equal(split_indices(2189, 3, shuffle=True, shuffle_seed=100).test,
+                                  sh3.test)
+    own3 = split_indices(2189, 3, shuffle=True, shuffle_seed=None)
+    own4 = split_indices(2189, 4, shuffle=True, shuffle_seed=None)
+    assert not np.array_equal(own3.test, own4.test) and not np.array_equal(own3.test, sh3.test)
+    np.testing.assert_array_equal(own3.test, split_indices(2189, 3, shuffle=True,
+                                                           shuffle_seed=3).test)
+    for own in (own3, own4):
+        parts = np.concatenate([own.train, own.val, own.cal, own.test])
+        assert len(np.unique(parts)) == 2189 and len(own.test) == 438
     with pytest.raises(ValueError, match="n_train"):
         split_indices(2189, 0, n_train=1700, n_cal=351)
     with pytest.raises(ValueError, match="test_frac"):

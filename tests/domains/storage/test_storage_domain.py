@@ -64,6 +64,16 @@ def test_domain_splits_and_price_round_trip() -> None:
 
 
 @needs_data
+def test_shuffled_test_days_fixed_or_drawn_by_the_seed() -> None:
+    fixed = StorageDomain(StorageConfig(data_path=str(DATA), shuffle=True))
+    assert fixed.data(2).info["test_idx"] == fixed.data(3).info["test_idx"]
+    own = StorageDomain.from_preset("quick", {"data_path": str(DATA), "shuffle": True,
+                                             "shuffle_test_seed": None})
+    t2, t3 = own.data(2).info["test_idx"], own.data(3).info["test_idx"]
+    assert len(t2) == len(t3) == 438 and t2 != t3 and t2 != fixed.data(2).info["test_idx"]
+
+
+@needs_data
 def test_quick_preset_end_to_end(tmp_path: Path) -> None:
     torch.set_num_threads(1)
     dom = StorageDomain.from_preset("quick", {**SMALL, "sets": ["box", "picnn"]})
