@@ -9,6 +9,9 @@ a table whose rows carry more than one ``code_hash`` is refused — and names it
 of different sets may come from different commits (the tables were run from different frozen
 checkouts), which the titles say, so compare methods within a panel, not numbers across panels.
 
+A second table, ``<prefix>_protocol.md``, checks the tables against the issue's protocol (10
+seeds at α = 0.1, 5 at 0.01 / 0.05 / 0.2, every method) and lists the cells still to run.
+
     python benchmarks/storage_v2_figures.py
 """
 
@@ -44,6 +47,8 @@ STYLE = {
 }
 #: methods that have a set (and so a coverage)
 SET_METHODS = ("eto", "eto_online", "e2e", "e2e_online")
+#: the issue's protocol: seeds required per α (10 at the main level, at least 5 elsewhere)
+PROTOCOL_SEEDS = {0.01: 5, 0.05: 5, 0.1: 10, 0.2: 5}
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
@@ -114,6 +119,50 @@ def overview(tables: dict[str, Path]) -> pd.DataFrame:
     return table.sort_values(["set", "alpha", "_o"]).drop(columns="_o").reset_index(drop=True)
 
 
+def protocol(tables: dict[str, Path],
+             required: dict[float, int] | None = None) -> pd.DataFrame:
+    """Per (set, α) of the protocol: the seeds it requires, the seeds with every method of
+    ``METHOD_ORDER`` finished, and what is missing (``method: seeds``) — what to run next."""
+    required = dict(PROTOCOL_SEEDS if required is None else required)
+    out = []
+    for kind, csv in tables.items():
+        rows = load_set(kind, csv)
+        for alpha, n in sorted(required.items()):
+            g = rows[(rows["alpha"] - alpha).abs() < 1e-12]
+            done = {m: set(int(x) for x in g.loc[g["method"] == m, "seed"]) for m in METHOD_ORDER}
+            complete = set.intersection(*done.values())
+            want = sorted(set(range(n)).union(*done.values()))  # + seeds begun beyond n
+            missing = {m: [x for x in want if x not in done[m]] for m in METHOD_ORDER}
+            out.append({"set": kind, "alpha": alpha, "required": n, "complete": len(complete),
+                        "missing": "; ".join(f"{m}: {_seed_list(v)}"
+                                             for m, v in missing.items() if v)})
+    return pd.DataFrame(out)
+
+
+def _seed_list(seeds: list[int]) -> str:
+    """``[0, 1, 2, 5]`` -> ``"0-2, 5"``."""
+    parts, i = [], 0
+    while i < len(seeds):
+        j = i
+        while j + 1 < len(seeds) and seeds[j + 1] == seeds[j] + 1:
+            j += 1
+        parts.append(str(seeds[i]) if i == j else f"{seeds[i]}-{seeds[j]}")
+        i = j + 1
+    return ", ".join(parts)
+
+
+def protocol_markdown(table: pd.DataFrame) -> str:
+    lines = ["Storage v2 protocol status (chronological split): seeds required per (set, α), "
+             "seeds with every method (" + ", ".join(METHOD_ORDER) + ") finished, and the "
+             "cells still to run.", "",
+             "| set | α | required | complete | missing |", "|---|---|---|---|---|"]
+    for r in table.itertuples():
+        mark = "" if r.complete >= r.required else " (short)"
+        lines.append(f"| {r.set} | {r.alpha:g} | {r.required} | {r.complete}{mark} | "
+                     f"{r.missing or '—'} |")
+    return "\n".join(lines) + "\n"
+
+
 def markdown(table: pd.DataFrame) -> str:
     lines = ["Storage v2 overview: realised cost ($/day, negative = profit) and test coverage, "
              "mean ± std over seeds, chronological split. Each set's rows come from one commit; "
@@ -160,10 +209,13 @@ def plot(table: pd.DataFrame, metric: str, path: Path) -> None:
 
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
-    table = overview(parse_tables(args.table))
+    tables = parse_tables(args.table)
+    table = overview(tables)
     prefix = Path(args.out_prefix)
     prefix.parent.mkdir(parents=True, exist_ok=True)
     write_table(prefix.with_name(prefix.name + "_overview.md"), table, markdown(table))
+    status = protocol(tables)
+    write_table(prefix.with_name(prefix.name + "_protocol.md"), status, protocol_markdown(status))
     plot(table, "task_loss", prefix.with_name(prefix.name + "_task_loss_vs_alpha.png"))
     plot(table, "coverage", prefix.with_name(prefix.name + "_coverage_vs_alpha.png"))
     print(markdown(table))

@@ -12,7 +12,14 @@ import pandas as pd
 import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "benchmarks"))
-from storage_v2_figures import load_set, main, overview, parse_tables  # noqa: E402
+from storage_v2_figures import (  # noqa: E402
+    _seed_list,
+    load_set,
+    main,
+    overview,
+    parse_tables,
+    protocol,
+)
 
 
 def rows(kind: str, code: str = "c0de", seeds: tuple[int, ...] = (0, 1, 2)) -> pd.DataFrame:
@@ -93,8 +100,32 @@ def test_main_writes_table_and_figures(tmp_path: Path) -> None:
     prefix = tmp_path / "out" / "v2"
     assert main(["--table", f"box_add={a}", "--table", f"picnn={b}",
                  "--out-prefix", str(prefix)]) == 0
-    for suffix in ("_overview.md", "_overview.csv", "_overview.json",
+    for suffix in ("_overview.md", "_overview.csv", "_overview.json", "_protocol.md",
                    "_task_loss_vs_alpha.png", "_coverage_vs_alpha.png"):
         assert (prefix.parent / f"v2{suffix}").stat().st_size > 0
     md = (prefix.parent / "v2_overview.md").read_text()
     assert "| picnn | `abcdef1234` | 0.2 | e2e | 3 |" in md
+
+
+def test_protocol_lists_what_is_missing(tmp_path: Path) -> None:
+    # seeds 0-2 of oracle / nominal / eto / e2e at 0.1 and 0.2, e2e_online at 0.1 only
+    # (seeds 0-2), no eto_online: no seed is complete and everything not there is listed
+    csv = tmp_path / "t.csv"
+    rows("box_add").to_csv(csv, index=False)
+    online_rows("box_add").to_csv(tmp_path / "t_online.csv", index=False)
+    got = protocol({"box_add": csv}, {0.1: 4, 0.2: 2, 0.05: 1}).set_index("alpha")
+    assert list(got["required"]) == [1, 4, 2] and (got["complete"] == 0).all()
+    assert got.loc[0.1, "missing"] == ("oracle: 3; nominal: 3; eto: 3; eto_online: 0-3; "
+                                       "e2e: 3; e2e_online: 3")
+    # seeds beyond the requirement that some method has are listed too
+    assert got.loc[0.2, "missing"] == "eto_online: 0-2; e2e_online: 0-2"
+    assert got.loc[0.05, "missing"].startswith("oracle: 0; nominal: 0;")
+    # with every method present the seeds are complete and nothing is missing
+    full = pd.concat([rows("box_add")] + [rows("box_add").assign(method=m)
+                                          for m in ("eto_online", "e2e_online")])
+    full = full.drop_duplicates(["method", "alpha", "seed"])
+    full.to_csv(csv, index=False)
+    (tmp_path / "t_online.csv").unlink()
+    ok = protocol({"box_add": csv}, {0.1: 3}).iloc[0]
+    assert ok["complete"] == 3 and ok["missing"] == ""
+    assert _seed_list([0, 1, 2, 5, 7, 8]) == "0-2, 5, 7-8"
