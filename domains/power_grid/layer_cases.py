@@ -88,8 +88,10 @@ def _line(start: tuple[torch.Tensor, ...], rng: np.random.Generator
     return lambda e: tuple(t + e * d for t, d in zip(start, dirs, strict=True))
 
 
-def storage_case(set_kind: str = "picnn", batch: int = 8, seed: int = 0) -> LayerCase:
-    """The PJM storage battery problem (Donti et al.) over a box / ellipsoid / PICNN price set."""
+def storage_case(set_kind: str = "picnn", batch: int = 8, seed: int = 0,
+                 hidden: int = 16) -> LayerCase:
+    """The PJM storage battery problem (Donti et al.) over a box / ellipsoid / PICNN price set
+    (``hidden``: the PICNN's width)."""
     rng = np.random.default_rng(seed)
     bp = battery_problem(BatteryParams())
     price = torch.tensor(PRICE)
@@ -105,7 +107,7 @@ def storage_case(set_kind: str = "picnn", batch: int = 8, seed: int = 0) -> Laye
         path = _line((price + torch.tensor(rng.normal(0, 2.0, (batch, T))), torch.tensor(L)), rng)
     else:
         # a PICNN over standardised prices y = (u - PRICE) / 8, mapped exactly to $/MWh
-        std = picnn_path(T, batch, seed)
+        std = picnn_path(T, batch, seed, hidden=hidden)
 
         def path(e: Any) -> tuple[torch.Tensor, ...]:
             A, b = std(e)

@@ -195,6 +195,20 @@ def clarabel_cones(dims: Any) -> list[Any]:
     return cones
 
 
+def drop_explicit_zeros(*matrices: sp.csc_matrix) -> None:
+    """Drop the stored zeros of one member's sparse matrices, in place.
+
+    A cvxpy Parameter matrix is structurally dense (every entry is a slot of the canonical
+    data), however sparse its values: a PICNN lift fills 1-2 % of the storage layer's canonical
+    ``A``, its structure 9-17 %. Solvers factorise stored zeros as non-zeros, so the solve cost
+    that of the dense structure (PIQP 16x slower on the storage PICNN at hidden 64,
+    ``benchmarks/results/storage_picnn_solve.md``). The adjoint works on the canonical structure
+    (``A_rows``, ``A_cols``), so every entry keeps its gradient.
+    """
+    for m in matrices:
+        m.eliminate_zeros()
+
+
 class KKTSystem:
     """The active-set KKT system ``[[P, Aᵀ], [A, 0]] [u; v] = [g; 0]`` of one member.
 
@@ -333,6 +347,7 @@ class _QPSolve(torch.autograd.Function):
                 p, a, b = canon.matrices(None if pv is None else pv[i], av[i])
                 if backend.smoothing:
                     p = (p + backend.smoothing * sp.eye(n, format="csc")).tocsc()
+                drop_explicit_zeros(p, a)
             qi = np.ascontiguousarray(qv[i, :-1])
             tried = []
             for solver in chain:

@@ -73,3 +73,43 @@ def test_ellipsoid_layer_gradient_within_the_fd_limit_of_the_conic_solve():
     layer = case.build()
     assert layer.backend_name == "conic"
     assert _directional(case, layer) == pytest.approx(_fd(case, layer, 1e-3), rel=5e-3)
+
+
+def test_stored_zeros_are_dropped_before_the_solve_and_every_gradient_is_kept(monkeypatch):
+    """The PICNN lift is a dense cvxpy Parameter but sparse in value: the QP backend hands the
+    solver only the non-zero values (storage PICNN, hidden 64: 54,416 stored entries, ~6,300
+    values), and the gradients — for the zero entries too — equal those of the solve with the
+    stored zeros kept, and finite differences."""
+    from tbro.layers import qp_backend
+
+    case = CASES["storage_picnn"](batch=2, seed=0, hidden=64)
+    layer = case.build(backend="qp")
+    seen = []
+    solve = layer.backend.solve_member
+
+    def record(solver, settings, p, q, a, b):
+        seen.append((a.nnz, int((a.data != 0).sum())))
+        return solve(solver, settings, p, q, a, b)
+
+    monkeypatch.setattr(layer.backend, "solve_member", record)
+
+    def grads():
+        leaves = [t.clone().requires_grad_(True) for t in case.inputs]
+        out = layer(*leaves)
+        assert out.ok.all(), layer.last_failures
+        return torch.autograd.grad(case.loss(out), leaves)
+
+    dropped = grads()
+    structural = layer.backend.canon.A_rows.size
+    assert all(nnz == nonzero for nnz, nonzero in seen)  # no stored zeros reach the solver
+    assert all(nnz < 0.2 * structural for nnz, _ in seen)
+    seen.clear()
+    monkeypatch.setattr(qp_backend, "drop_explicit_zeros", lambda *m: None)
+    kept = grads()
+    assert all(nnz >= structural - 100 for nnz, _ in seen)  # (structural zeros of [A|b] aside)
+    monkeypatch.undo()
+    for g_d, g_k in zip(dropped, kept, strict=True):
+        assert torch.allclose(g_d, g_k, rtol=1e-7, atol=1e-9 * float(g_k.abs().max()))
+    zero = case.inputs[0] == 0
+    assert bool((dropped[0][zero] != 0).any())  # entries that are zero still get a gradient
+    assert _directional(case, layer) == pytest.approx(_fd(case, layer, 1e-5), rel=1e-4)
