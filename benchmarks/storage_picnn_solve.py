@@ -115,12 +115,8 @@ def layer_pass(layer: tbro.RobustLayer, case: LayerCase
 def directional_error(layer: tbro.RobustLayer, case: LayerCase, h: float = 1e-5) -> float:
     """Relative error of the layer's directional derivative of the loss along the case's
     smooth path against central finite differences."""
-    e = torch.zeros((), dtype=torch.float64, requires_grad=True)
-    (g,) = torch.autograd.grad(case.loss(layer(*case.path(e))), [e])
-    with torch.no_grad():
-        fd = (float(case.loss(layer(*case.path(h)))) -
-              float(case.loss(layer(*case.path(-h))))) / (2 * h)
-    return abs(float(g) - fd) / max(abs(fd), 1e-12)
+    g, fd = case.directional(layer), case.finite_difference(layer, h)
+    return abs(g - fd) / max(abs(fd), 1e-12)
 
 
 def measure(repeats: int, batch: int) -> tuple[list[dict[str, Any]], list[dict[str, Any]]]:

@@ -50,6 +50,23 @@ class LayerCase:
             out = out + (w * s).sum()
         return out
 
+    def directional(self, layer: tbro.RobustLayer) -> float:
+        """The layer's derivative of :meth:`loss` along ``path`` at 0 (by its backward pass)."""
+        e = torch.zeros((), dtype=torch.float64, requires_grad=True)
+        out = layer(*self.path(e))
+        if not bool(out.ok.all()):
+            raise RuntimeError(f"{self.name}: the layer failed: {layer.last_failures}")
+        (g,) = torch.autograd.grad(self.loss(out), [e])
+        return float(g)
+
+    def finite_difference(self, layer: tbro.RobustLayer, h: float) -> float:
+        """Central finite difference of :meth:`loss` along ``path`` with step ``h``."""
+        if not h > 0:
+            raise ValueError(f"h must be positive, got {h}")
+        with torch.no_grad():
+            return (float(self.loss(layer(*self.path(h))))
+                    - float(self.loss(layer(*self.path(-h))))) / (2 * h)
+
 
 def _weights(variables: list[Any], batch: int, seed: int) -> tuple[torch.Tensor, ...]:
     g = torch.Generator().manual_seed(seed)

@@ -200,8 +200,8 @@ def drop_explicit_zeros(*matrices: sp.csc_matrix) -> None:
 
     A cvxpy Parameter matrix is structurally dense (every entry is a slot of the canonical
     data), however sparse its values: a PICNN lift fills 1-2 % of the storage layer's canonical
-    ``A``, its structure 9-17 %. Solvers factorise stored zeros as non-zeros, so the solve cost
-    that of the dense structure (PIQP 16x slower on the storage PICNN at hidden 64,
+    ``A``, its structure 9-17 %. Solvers factorise stored zeros as non-zeros, so the solve costs
+    what the dense structure's would (PIQP 16x slower on the storage PICNN at hidden 64,
     ``benchmarks/results/storage_picnn_solve.md``). The adjoint works on the canonical structure
     (``A_rows``, ``A_cols``), so every entry keeps its gradient.
     """

@@ -28,20 +28,6 @@ from tbro_domains.power_grid.layer_cases import CASES
 QP_CASES = ["storage_box", "storage_picnn", "grid_box", "grid_picnn", "ieee13_box", "ieee13_picnn"]
 
 
-def _directional(case, layer):
-    e = torch.zeros((), dtype=torch.float64, requires_grad=True)
-    out = layer(*case.path(e))
-    assert out.ok.all(), layer.last_failures
-    (g,) = torch.autograd.grad(case.loss(out), [e])
-    return float(g)
-
-
-def _fd(case, layer, h):
-    with torch.no_grad():
-        return (float(case.loss(layer(*case.path(h)))) - float(case.loss(layer(*case.path(-h))))) / (
-            2 * h)
-
-
 #: (seed, FD step) per case where not (0, 1e-5); see the module docstring
 FD_SETTINGS = {"grid_picnn": (3, 1e-5), "ieee13_box": (1, 1e-6), "ieee13_picnn": (1, 1e-6)}
 
@@ -52,8 +38,8 @@ def test_qp_layer_gradient_equals_finite_differences(name):
     case = CASES[name](batch=3, seed=seed)
     layer = case.build()
     assert layer.backend_name == "qp"
-    an = _directional(case, layer)
-    fd = _fd(case, layer, h)
+    an = case.directional(layer)
+    fd = case.finite_difference(layer, h)
     assert abs(an) > 1e-2  # an informative direction
     assert an == pytest.approx(fd, rel=1e-4)
 
@@ -65,14 +51,14 @@ def test_default_backend_equals_the_dense_cvxpylayers_reference(name):
     out, out_r = default(*case.inputs), ref(*case.inputs)
     assert out.ok.all() and out_r.ok.all(), (default.last_failures, ref.last_failures)
     assert torch.allclose(out.value, out_r.value, rtol=1e-6, atol=1e-6)
-    assert _directional(case, default) == pytest.approx(_directional(case, ref), rel=1e-4)
+    assert case.directional(default) == pytest.approx(case.directional(ref), rel=1e-4)
 
 
 def test_ellipsoid_layer_gradient_within_the_fd_limit_of_the_conic_solve():
     case = CASES["storage_ellipsoid"](batch=3, seed=0)
     layer = case.build()
     assert layer.backend_name == "conic"
-    assert _directional(case, layer) == pytest.approx(_fd(case, layer, 1e-3), rel=5e-3)
+    assert case.directional(layer) == pytest.approx(case.finite_difference(layer, 1e-3), rel=5e-3)
 
 
 def test_stored_zeros_are_dropped_before_the_solve_and_every_gradient_is_kept(monkeypatch):
@@ -112,4 +98,10 @@ def test_stored_zeros_are_dropped_before_the_solve_and_every_gradient_is_kept(mo
         assert torch.allclose(g_d, g_k, rtol=1e-7, atol=1e-9 * float(g_k.abs().max()))
     zero = case.inputs[0] == 0
     assert bool((dropped[0][zero] != 0).any())  # entries that are zero still get a gradient
-    assert _directional(case, layer) == pytest.approx(_fd(case, layer, 1e-5), rel=1e-4)
+    assert case.directional(layer) == pytest.approx(case.finite_difference(layer, 1e-5), rel=1e-4)
+
+
+def test_finite_difference_refuses_a_non_positive_step():
+    case = CASES["storage_box"](batch=1)
+    with pytest.raises(ValueError, match="h must be positive"):
+        case.finite_difference(case.build(), 0.0)
