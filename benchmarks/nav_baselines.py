@@ -23,9 +23,17 @@ defaults of ``PPOConfig`` (16 envs x 64 steps, 2 epochs x 4 minibatches), lr 5e-
 11x11 houses in ~100k frames in ``nav_ppo_learning.py``), milestones 0.5M / 1M / 2M frames, 500
 evaluation episodes per split.
 
+NeuRO runs under the same protocol (issue 12's main table): ``--agents`` also takes the arms of
+``neuro_pilot.py`` (``neuro_realized``, ``nominal_planner_realized``, ``eto_env_only``, ...; the
+planner every ``--plan-every`` steps), whose rows add the target sets' empirical coverage over
+the last 10 updates. A NeuRO table needs its OracleEgoMap rows from the same code: give it its
+own ``--out`` and list ``oracleegomap`` with the arms.
+
     python benchmarks/nav_baselines.py                           # every cell, seed-major
     python benchmarks/nav_baselines.py --agents oracleegomap --tasks smon --seeds 0
     python benchmarks/nav_baselines.py --table-only              # table + curves from the CSV
+    python benchmarks/nav_baselines.py --agents oracleegomap,neuro_realized --tasks smon \
+        --seeds 0 --out benchmarks/results/nav_neuro.csv          # NeuRO next to its baseline
 """
 
 from __future__ import annotations
@@ -34,6 +42,7 @@ import argparse
 import contextlib
 import csv
 import fcntl
+import sys
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -53,12 +62,20 @@ from tbro_domains.navigation.train import (
     train_seed,
 )
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from neuro_pilot import ARMS as NEURO_ARMS  # noqa: E402
+
 RESULTS = Path(__file__).resolve().parent / "results"
 AGENT_NAMES = {
     "nomap": "NoMap",
     "oraclemap": "OracleMap",
     "oracleegomap": "OracleEgoMap",
     "oracleegomap_aux": "OracleEgoMap+aux",
+}
+NEURO_NAMES = {
+    "neuro_realized": "NeuRO (realized task loss)",
+    "nominal_planner_realized": "NeuRO, nominal planner",
+    "eto_env_only": "NeuRO, ETO sets",
 }
 SPLITS = ("test", "test_family")
 CURVE_KEYS = ("update", "frames", "episodes", "ep_return", "ep_success", "ep_progress", "fps")
@@ -105,6 +122,26 @@ def setting(args: argparse.Namespace) -> dict[str, Any]:
     }
 
 
+def resolve_agent(agent: str, plan_every: int) -> tuple[str, Any, dict[str, Any]]:
+    """``(env-side agent, NeuroConfig or None, extra config keys)`` of a baseline or NeuRO arm;
+    baselines get no extra keys, so their config hash (and resumable checkpoints) are those of
+    the baseline-only script."""
+    if agent in AGENT_NAMES:
+        return agent, None, {}
+    if agent in NEURO_ARMS and NEURO_ARMS[agent][1] is not None:
+        from tbro_domains.navigation.agents.neuro import NeuroConfig
+
+        base, overrides = NEURO_ARMS[agent]
+        return base, NeuroConfig(plan_every=plan_every, **overrides), {
+            "neuro": overrides, "plan_every": plan_every}
+    known = list(AGENT_NAMES) + [a for a, (_, o) in NEURO_ARMS.items() if o is not None]
+    raise ValueError(f"--agents: unknown agent {agent!r}; known: {', '.join(known)}")
+
+
+def agent_label(agent: str) -> str:
+    return AGENT_NAMES.get(agent) or NEURO_NAMES.get(agent) or agent
+
+
 def milestone_updates(frames: int, ppo: PPOConfig) -> int:
     """PPO updates of a milestone, rounded up to whole chunks (so it can be resumed from)."""
     n = total_updates_for(frames, ppo)
@@ -125,26 +162,27 @@ def run_cell(
     args: argparse.Namespace,
 ) -> None:
     """Train (resuming) to each milestone not in ``done``; evaluate and append its rows."""
+    base_agent, neuro, extra = resolve_agent(agent, args.plan_every)
     env_args = dict(
         m=args.m, k=args.k, max_steps=args.max_steps, crop_size=args.crop_size,
         env_kwargs={"size": args.size, "n_train_layouts": args.n_train_layouts,
                     "layout_family": args.layout_family},
     )
-    make_train = make_env_factory(agent, task, split="train", **env_args)
-    factories = {s: make_env_factory(agent, task, split=s, **env_args) for s in SPLITS}
+    make_train = make_env_factory(base_agent, task, split="train", **env_args)
+    factories = {s: make_env_factory(base_agent, task, split=s, **env_args) for s in SPLITS}
     ppo = PPOConfig(num_envs=args.num_envs, rollout_len=args.rollout_len, lr=args.lr,
                     linear_decay=False)
     pol_cfg = PolicyConfig(hidden=args.hidden)
-    cfg = {**setting(args), "agent": agent, "task": task}
+    cfg = {**setting(args), "agent": agent, "task": task, **extra}
     run_dir = args.out.with_name(args.out.stem + "_run") / f"{agent}_{task}_seed{seed}"
     for frames in milestones:
         if frames in done:
             continue
         n_updates = milestone_updates(frames, ppo)
         t0 = time.perf_counter()
-        policy, curve = train_seed(agent, make_train, pol_cfg, ppo,
+        policy, curve = train_seed(base_agent, make_train, pol_cfg, ppo,
                                    n_updates * ppo.frames_per_update, seed, run_dir=run_dir,
-                                   meta=cfg, device=args.device)
+                                   meta=cfg, device=args.device, neuro=neuro)
         train_s = time.perf_counter() - t0
         atomic_torch_save(policy.state_dict(), run_dir / f"policy_{frames}.pt")
         t1 = time.perf_counter()
@@ -159,6 +197,10 @@ def run_cell(
                                           4),
             "train_seconds_since_last": round(train_s, 1), "eval_seconds": round(eval_s, 1),
         }
+        if neuro is not None:
+            cov = [r["coverage"] for r in curve[-10:] if "coverage" in r]
+            base["coverage_last10"] = round(float(np.median(cov)), 4) if cov else float("nan")
+            base["plan_every"] = args.plan_every
         new = []
         for split in SPLITS:
             s = summary[split]
@@ -206,8 +248,10 @@ def table(rows: list[dict[str, str]]) -> str:
         + " | ".join(m.upper() if len(m) == 3 else m.capitalize() for m in METRICS) + " |",
         "|---|---|---|---|---|---|" + "---|" * len(METRICS),
     ]
-    order = list(AGENT_NAMES)
-    for key in sorted(groups, key=lambda g: (SPLITS.index(g[0]), g[1], order.index(g[2]))):
+    order = list(AGENT_NAMES) + list(NEURO_ARMS)
+    for key in sorted(groups, key=lambda g: (SPLITS.index(g[0]), g[1],
+                                             order.index(g[2]) if g[2] in order else len(order),
+                                             g[2])):
         rs = groups[key]
         by_seed: dict[str, set[int]] = {}
         for r in rs:
@@ -223,7 +267,7 @@ def table(rows: list[dict[str, str]]) -> str:
             cells.append(f"{v.mean():.3f} ± {v.std():.3f}")
         tr = np.array([float(r["train_success_window"]) for r in sel])
         lines.append(
-            f"| {key[0]} | {key[1]} | {AGENT_NAMES.get(key[2], key[2])} | {len(sel)} | "
+            f"| {key[0]} | {key[1]} | {agent_label(key[2])} | {len(sel)} | "
             f"{ms:,} | {tr.mean():.3f} ± {tr.std():.3f} | " + " | ".join(cells) + " |"
         )
     return "\n".join(lines)
@@ -264,7 +308,9 @@ def plot_curves(curves: list[dict[str, str]], path: Path, bins: int = 40) -> Non
     top = max(float(r["frames"]) for r in curves)
     edges = np.linspace(0, top, bins + 1)
     for ax, task in zip(axes[0], tasks, strict=True):
-        for agent in AGENT_NAMES:
+        for agent in sorted({r["agent"] for r in curves},
+                            key=lambda a: (list(AGENT_NAMES) + list(NEURO_ARMS)).index(a)
+                            if a in AGENT_NAMES or a in NEURO_ARMS else 99):
             rs = [r for r in curves if r["task"] == task and r["agent"] == agent]
             if not rs:
                 continue
@@ -278,7 +324,7 @@ def plot_curves(curves: list[dict[str, str]], path: Path, bins: int = 40) -> Non
             ok = den > 0
             seeds = len({r["seed"] for r in rs})
             ax.plot(0.5 * (edges[1:] + edges[:-1])[ok], num[ok] / den[ok],
-                    label=f"{AGENT_NAMES[agent]} ({seeds} seed{'s' * (seeds > 1)})")
+                    label=f"{agent_label(agent)} ({seeds} seed{'s' * (seeds > 1)})")
         ax.set_title(task.upper().replace("MON", "-MON"))
         ax.set_xlabel("frames")
         ax.set_ylabel("training-episode Success")
@@ -307,6 +353,8 @@ def main() -> None:
     p.add_argument("--rollout-len", type=int, default=PPOConfig.rollout_len)
     p.add_argument("--eval-episodes", type=int, default=500)
     p.add_argument("--plateau-window", type=int, default=100_000)
+    p.add_argument("--plan-every", type=int, default=4,
+                   help="NeuRO arms: plan every k steps (pi_net alone in between)")
     p.add_argument("--device", default="cpu", help="policy device: cpu, cuda, cuda:N or auto")
     p.add_argument("--out", type=Path, default=RESULTS / "nav_baselines.csv")
     p.add_argument("--table-only", action="store_true", help="rewrite the .md table and plot")
@@ -316,6 +364,8 @@ def main() -> None:
         write_report(args)
         print(args.out.with_suffix(".md").read_text())
         return
+    for agent in args.agents.split(","):
+        resolve_agent(agent, args.plan_every)  # refuse unknown agents before any training
     milestones = sorted(int(float(x)) for x in args.milestones.split(","))
     code = provenance()["code_hash"]
     other = {r["code_hash"] for r in read_rows(args.out)} - {code}
