@@ -10,7 +10,12 @@ of different sets may come from different commits (the tables were run from diff
 checkouts), which the titles say, so compare methods within a panel, not numbers across panels.
 
 A second table, ``<prefix>_protocol.md``, checks the tables against the issue's protocol (10
-seeds at α = 0.1, 5 at 0.01 / 0.05 / 0.2, every method) and lists the cells still to run.
+seeds at α = 0.1, 5 at 0.01 / 0.05 / 0.2, every method) and lists the cells still to run. A
+third, ``<prefix>_statement.md``, states per set and α what the issue asks the README to state:
+E2E − ETO, E2E − nominal and online-recalibrated E2E − nominal (paired per test day, the
+benchmark's block-bootstrap intervals from each table's ``_paired_vs_*.csv`` /
+``_online_paired.csv``), and whether coverage holds under the shift with split conformal and
+with online recalibration (holds = mean coverage at least 1 − α − ``COVERAGE_TOL``).
 
     python benchmarks/storage_v2_figures.py
 """
@@ -49,6 +54,8 @@ STYLE = {
 SET_METHODS = ("eto", "eto_online", "e2e", "e2e_online")
 #: the issue's protocol: seeds required per α (10 at the main level, at least 5 elsewhere)
 PROTOCOL_SEEDS = {0.01: 5, 0.05: 5, 0.1: 10, 0.2: 5}
+#: coverage "holds" when the mean over seeds is at least 1 − α − this (two points)
+COVERAGE_TOL = 0.02
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
@@ -139,6 +146,87 @@ def protocol(tables: dict[str, Path],
     return pd.DataFrame(out)
 
 
+def _paired(path: Path, method: str, baseline: str) -> dict[float, pd.Series]:
+    """Per α, the row of ``method − baseline`` of a benchmark's paired-difference CSV."""
+    if not path.exists():
+        return {}
+    df = pd.read_csv(path)
+    df = df[(df["method"] == method) & (df["baseline"] == baseline)]
+    return {float(r["alpha"]): r for _, r in df.iterrows()}
+
+
+def statement(tables: dict[str, Path], tol: float = COVERAGE_TOL) -> pd.DataFrame:
+    """Per (set, α) with E2E rows: the paired differences E2E − ETO, E2E − nominal and
+    E2E online − nominal (mean and block-bootstrap interval, $/day) and E2E's coverage with
+    split conformal and online, each with whether it holds (≥ 1 − α − ``tol``). Refuses a
+    paired file whose seed count differs from the table's (written before the table grew)."""
+    out = []
+    for kind, csv in tables.items():
+        rows = load_set(kind, csv)
+        pairs = {
+            "vs_eto": _paired(csv.with_name(csv.stem + "_paired_vs_eto.csv"), "e2e", "eto"),
+            "vs_nominal": _paired(csv.with_name(csv.stem + "_paired_vs_nominal.csv"), "e2e",
+                                  "nominal"),
+            "online_vs_nominal": _paired(csv.with_name(csv.stem + "_online_paired.csv"),
+                                         "e2e_online", "nominal"),
+        }
+        for alpha in sorted(set(rows["alpha"].astype(float))):
+            at = rows[(rows["alpha"] - alpha).abs() < 1e-12]
+            e2e, onl = at[at["method"] == "e2e"], at[at["method"] == "e2e_online"]
+            if e2e.empty:
+                continue
+            rec: dict[str, object] = {"set": kind, "alpha": alpha, "seeds": len(e2e),
+                                      "target": 1 - alpha}
+            for key, by_alpha in pairs.items():
+                r = by_alpha.get(alpha)
+                want = len(onl) if key == "online_vs_nominal" else len(e2e)
+                if r is not None and int(r["seeds"]) != want:
+                    raise SystemExit(f"{kind} α={alpha:g}: {key} paired file has {int(r['seeds'])}"
+                                     f" seeds, the table {want}; rerun the benchmark's summary")
+                for col, src in (("", "mean_diff"), ("_lo", "ci_lo"), ("_hi", "ci_hi")):
+                    rec[key + col] = float(r[src]) if r is not None else float("nan")
+            for key, m in (("eto_split", "eto"), ("eto_online", "eto_online")):
+                g = at[at["method"] == m]
+                rec[f"coverage_{key}"] = float(g["coverage"].mean()) if not g.empty else float(
+                    "nan")
+            for key, g in (("split", e2e), ("online", onl)):
+                cov = float(g["coverage"].mean()) if not g.empty else float("nan")
+                rec[f"coverage_{key}"] = cov
+                rec[f"holds_{key}"] = (None if pd.isna(cov) else bool(cov >= 1 - alpha - tol))
+            out.append(rec)
+    return pd.DataFrame(out)
+
+
+def statement_markdown(table: pd.DataFrame, tol: float = COVERAGE_TOL) -> str:
+    def iv(r: object, key: str) -> str:
+        m = getattr(r, key)
+        if pd.isna(m):
+            return "—"
+        return f"{m:+.2f} [{getattr(r, key + '_lo'):+.2f}, {getattr(r, key + '_hi'):+.2f}]"
+
+    def cov(r: object, key: str) -> str:
+        c, h = getattr(r, f"coverage_{key}"), getattr(r, f"holds_{key}")
+        return "—" if pd.isna(c) else f"{c:.3f} ({'holds' if h else 'fails'})"
+
+    def eto(r: object) -> str:
+        a, b = r.coverage_eto_split, r.coverage_eto_online
+        return " → ".join("—" if pd.isna(x) else f"{x:.3f}" for x in (a, b))
+
+    lines = ["Storage v2, chronological split: per set and α, E2E against ETO and against the "
+             "nominal dispatch (realised cost, $/day, negative = E2E cheaper; paired per test "
+             "day over seeds, 95 % block-bootstrap interval), and whether E2E's coverage holds "
+             f"under the shift (mean over seeds ≥ 1 − α − {tol:g}) with split conformal and "
+             "with online recalibration (ACI on past test days, nothing retrained).", "",
+             "| set | α | seeds | E2E − ETO | E2E − nominal | E2E online − nominal | "
+             "E2E coverage split | E2E coverage online | ETO coverage split → online | target |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
+    for r in table.itertuples():
+        lines.append(f"| {r.set} | {r.alpha:g} | {r.seeds} | {iv(r, 'vs_eto')} | "
+                     f"{iv(r, 'vs_nominal')} | {iv(r, 'online_vs_nominal')} | "
+                     f"{cov(r, 'split')} | {cov(r, 'online')} | {eto(r)} | {r.target:.2f} |")
+    return "\n".join(lines) + "\n"
+
+
 def _seed_list(seeds: list[int]) -> str:
     """``[0, 1, 2, 5]`` -> ``"0-2, 5"``."""
     parts, i = [], 0
@@ -216,6 +304,8 @@ def main(argv: list[str] | None = None) -> int:
     write_table(prefix.with_name(prefix.name + "_overview.md"), table, markdown(table))
     status = protocol(tables)
     write_table(prefix.with_name(prefix.name + "_protocol.md"), status, protocol_markdown(status))
+    said = statement(tables)
+    write_table(prefix.with_name(prefix.name + "_statement.md"), said, statement_markdown(said))
     plot(table, "task_loss", prefix.with_name(prefix.name + "_task_loss_vs_alpha.png"))
     plot(table, "coverage", prefix.with_name(prefix.name + "_coverage_vs_alpha.png"))
     print(markdown(table))

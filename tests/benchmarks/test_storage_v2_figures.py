@@ -19,6 +19,8 @@ from storage_v2_figures import (  # noqa: E402
     overview,
     parse_tables,
     protocol,
+    statement,
+    statement_markdown,
 )
 
 
@@ -129,3 +131,44 @@ def test_protocol_lists_what_is_missing(tmp_path: Path) -> None:
     ok = protocol({"box_add": csv}, {0.1: 3}).iloc[0]
     assert ok["complete"] == 3 and ok["missing"] == ""
     assert _seed_list([0, 1, 2, 5, 7, 8]) == "0-2, 5, 7-8"
+
+
+def _paired_csv(path: Path, method: str, baseline: str, rows_: list[tuple[float, float, int]]
+                ) -> None:
+    pd.DataFrame([{"set": "box_add", "alpha": a, "method": method, "baseline": baseline,
+                   "mean_diff": d, "ci_lo": d - 0.5, "ci_hi": d + 0.5, "t_lo": d - 0.4,
+                   "t_hi": d + 0.4, "better": 0.5, "members": 438, "seeds": n}
+                  for a, d, n in rows_]).to_csv(path, index=False)
+
+
+def test_statement_reads_the_paired_intervals_and_judges_coverage(tmp_path: Path) -> None:
+    csv = tmp_path / "t.csv"
+    rows("box_add").to_csv(csv, index=False)
+    online_rows("box_add").to_csv(tmp_path / "t_online.csv", index=False)
+    _paired_csv(tmp_path / "t_paired_vs_eto.csv", "e2e", "eto", [(0.1, -3.0, 3), (0.2, -2.0, 3)])
+    _paired_csv(tmp_path / "t_paired_vs_nominal.csv", "e2e", "nominal", [(0.1, 1.5, 3)])
+    _paired_csv(tmp_path / "t_online_paired.csv", "e2e_online", "nominal", [(0.1, 0.7, 3)])
+    got = statement({"box_add": csv})
+    a1 = got[got.alpha == 0.1].iloc[0]
+    assert a1.seeds == 3 and a1.target == pytest.approx(0.9)
+    assert (a1.vs_eto, a1.vs_eto_lo, a1.vs_eto_hi) == (-3.0, -3.5, -2.5)
+    assert a1.vs_nominal == 1.5 and a1.online_vs_nominal == 0.7
+    # split: mean 0.91 >= 0.9 - 0.02 holds; online: mean 0.88, so it holds at tol 0.03, not 0.01
+    assert a1.coverage_split == pytest.approx(0.91) and a1.holds_split
+    assert a1.coverage_online == pytest.approx(0.88)
+    assert a1.coverage_eto_split == pytest.approx(0.91)
+    assert statement({"box_add": csv}, tol=0.03).iloc[0].holds_online
+    assert not statement({"box_add": csv}, tol=0.01).iloc[0].holds_online
+    a2 = got[got.alpha == 0.2].iloc[0]
+    assert a2.vs_eto == -2.0 and np.isnan(a2.vs_nominal) and np.isnan(a2.coverage_online)
+    md = statement_markdown(got)
+    assert "| box_add | 0.1 | 3 | -3.00 [-3.50, -2.50] | +1.50 [+1.00, +2.00] |" in md
+    assert "0.910 (holds)" in md
+
+
+def test_statement_refuses_a_stale_paired_file(tmp_path: Path) -> None:
+    csv = tmp_path / "t.csv"
+    rows("box_add").to_csv(csv, index=False)
+    _paired_csv(tmp_path / "t_paired_vs_nominal.csv", "e2e", "nominal", [(0.1, 1.5, 2)])
+    with pytest.raises(SystemExit, match="2 seeds, the table 3"):
+        statement({"box_add": csv})
