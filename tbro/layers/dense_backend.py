@@ -9,7 +9,9 @@ residual check as the other backends (scaled primal and dual residuals and compl
 below ``residual_tol``) or comes back NaN with ``ok = False`` and a reason.
 
 Backward: the exact active-set KKT adjoint of :mod:`tbro.layers.qp_backend`, batched. With the
-active set ``𝒜`` (the equalities and the inequalities whose dual exceeds their slack) one dense
+active set ``𝒜`` (the equalities and the inequalities whose dual exceeds their slack; unlike
+the ``qp`` backend, rows whose dual and slack are both small are not polished, see
+:func:`tbro.layers.qp_backend.settle_active_set`) one dense
 solve per member of
 
     [ P        Aᵀ D ] [u]   [g]

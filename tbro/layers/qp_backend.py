@@ -17,7 +17,12 @@ differentiated; for an incoming gradient ``g = ∂L/∂x`` one sparse solve of t
 
 gives ``∂L/∂q = −u``, ``∂L/∂P = −½(u xᵀ + x uᵀ)``, ``∂L/∂A_𝒜 = −(z uᵀ + v xᵀ)``, ``∂L/∂b_𝒜 = v``
 (zero on inactive rows). This is the exact derivative wherever strict complementarity holds, i.e.
-almost everywhere. The system is factorised once by QDLDL with a tiny quasi-definite
+almost everywhere. Where an inequality's dual and slack are within ``AMBIGUOUS_RATIO`` of each
+other (an interior-point solve near a degenerate point leaves both small, e.g. dual 1.2e-4 and
+slack 3.7e-6 on the IEEE-13 PICNN layer), "dual exceeds slack" can pick the wrong set; those rows
+are settled by polishing (:func:`settle_active_set`): the equality-constrained QP of the set is
+solved and an ambiguous row leaves the set if its multiplier comes out negative, joins it if its
+slack does. The system is factorised once by QDLDL with a tiny quasi-definite
 regularisation ``diag(δ, −δ)`` and refined iteratively against the exact matrix; where it is
 singular and inconsistent (a degenerate LP vertex) the member is listed in
 ``last_backward_notes``. (SciPy's SuperLU was tried first and segfaulted on such singular KKT
@@ -247,8 +252,11 @@ class KKTSystem:
     def solve(self, g: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
         """``(u, v, residual)`` with the relative residual of the exact system (large only for
         a singular, inconsistent one)."""
+        return self.solve_rhs(np.concatenate([g, np.zeros(self.k)]))
+
+    def solve_rhs(self, rhs: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
+        """:meth:`solve` for a full right-hand side ``[g; h]``."""
         kkt, n = self.kkt, self.n
-        rhs = np.concatenate([g, np.zeros(self.k)])
         norm = 1.0 + float(np.abs(rhs).max())
         best, best_res = None, np.inf
         for rel_delta in (1e-9, 1e-7, 1e-5):
@@ -306,6 +314,58 @@ class DenseKKTSystem(KKTSystem):
 
     def _dense(self) -> np.ndarray:
         return self.kkt
+
+
+#: an inequality whose dual and slack are within this factor of each other is ambiguous: the
+#: solve's tolerance does not tell whether it is active, and :func:`settle_active_set` decides
+AMBIGUOUS_RATIO = 1e4
+
+
+def settle_active_set(
+    p: Any, a: Any, b: np.ndarray, q: np.ndarray, z: np.ndarray, s: np.ndarray, nz: int, nn: int,
+    dense: bool, max_iter: int = 4,
+) -> tuple[np.ndarray, KKTSystem, str | None]:
+    """``(active rows, their KKT system, note)`` of one member's solution ``(z, s)``.
+
+    Equalities are active, an inequality is active where its dual exceeds its slack. Rows where
+    neither exceeds the other by ``AMBIGUOUS_RATIO`` are then checked by polishing: the
+    equality-constrained QP ``min ½xᵀPx + qᵀx s.t. A_𝒜 x = b_𝒜`` is solved on the set's KKT
+    system, an ambiguous active row with a negative multiplier leaves it, an ambiguous inactive
+    row with a negative slack joins it, until neither happens (at most ``max_iter`` times;
+    otherwise the first set is kept, with a note). Unambiguous rows never move, so a degenerate
+    vertex's non-unique multipliers on them do not matter; a member without ambiguous rows costs
+    nothing extra (the returned system is the adjoint's)."""
+    def system(act: np.ndarray) -> KKTSystem:
+        idx = np.flatnonzero(act)
+        return DenseKKTSystem(p, a[idx]) if dense else KKTSystem(p, sp.csc_matrix(a[idx]))
+
+    m = a.shape[0]
+    act = np.zeros(m, dtype=bool)
+    act[:nz] = True
+    zi, si = z[nz : nz + nn], s[nz : nz + nn]
+    act[nz : nz + nn] = zi > si
+    amb = nz + np.flatnonzero((zi < AMBIGUOUS_RATIO * si) & (si < AMBIGUOUS_RATIO * zi))
+    first = system(act)
+    if not amb.size:
+        return act, first, None
+    tz = 1e-9 * max(1.0, float(np.abs(z).max()))
+    ts = 1e-9 * max(1.0, float(np.abs(b).max()))
+    cur, kkt = act.copy(), first
+    for _ in range(max_iter):
+        idx = np.flatnonzero(cur)
+        xh, zh, _res = kkt.solve_rhs(np.concatenate([-q, b[idx]]))
+        zfull = np.zeros(m)
+        zfull[idx] = zh
+        sh = b - a @ xh
+        drop = amb[cur[amb] & (zfull[amb] < -tz)]
+        add = amb[~cur[amb] & (sh[amb] < -ts)]
+        if not drop.size and not add.size:
+            return cur, kkt, None
+        cur[drop] = False
+        cur[add] = True
+        kkt = system(cur)
+    return act, first, (f"{amb.size} ambiguous inequalities not settled by polishing in "
+                        f"{max_iter} steps; dual > slack kept")
 
 
 class _QPSolve(torch.autograd.Function):
@@ -370,7 +430,7 @@ class _QPSolve(torch.autograd.Function):
                 continue
             xs[i] = x
             zs[i] = z
-            members.append((p, a, x, z, s))
+            members.append((p, a, b, qi, x, z, s))
         ctx.members = members
         ctx.kkt = {}
         ctx.canon = canon
@@ -395,15 +455,14 @@ class _QPSolve(torch.autograd.Function):
         for i, mem in enumerate(ctx.members):
             if mem is None or not np.any(g_all[i]):
                 continue
-            p, a, x, z, s = mem
-            active = np.zeros(canon.m, dtype=bool)
-            active[:nz] = True
-            active[nz : nz + nn] = z[nz : nz + nn] > s[nz : nz + nn]
-            idx = np.flatnonzero(active)
+            p, a, b, qi, x, z, s = mem
             if i not in ctx.kkt:  # kept for a second backward through the same solve
-                ctx.kkt[i] = (DenseKKTSystem(p, a[idx]) if ctx.dense
-                              else KKTSystem(p, sp.csc_matrix(a[idx])))
-            u, v, kres = ctx.kkt[i].solve(g_all[i])
+                active, system, note = settle_active_set(p, a, b, qi, z, s, nz, nn, ctx.dense)
+                ctx.kkt[i] = (np.flatnonzero(active), system)
+                if note:
+                    notes.append(f"member {i}: {note}")
+            idx, system = ctx.kkt[i]
+            u, v, kres = system.solve(g_all[i])
             if kres > 1e-8:
                 notes.append(f"member {i}: singular KKT system (residual {kres:.1e}); the gradient "
                              "is that of the regularised system")

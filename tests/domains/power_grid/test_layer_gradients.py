@@ -14,10 +14,12 @@ and diffcp's dense adjoint agree with each other (−16.6706 vs −16.6706) whil
 IEEE-13 (price × load × PV product sets, soft voltage rows; the case's ``reg`` = 100): the slack
 rows make the LP nearly degenerate, so kinks sit close to many points and FD needs h = 1e-6.
 Measured relative error of ours against central FD at h = 1e-6: box seeds 0 / 1: 2.1e-5 / 3.6e-7;
-PICNN seeds 0-5: 2.6e-4, 2.0e-6, 3.9e-6, 2.1e-3, 2.9e-3, 2.0e-4. At seeds 3 and 4 the dense
-cvxpylayers reference agrees with FD (4221.68 vs FD 4221.55 and ours 4212.89; -1267.98 vs FD
--1267.79 and ours -1264.06): there our KKT adjoint is off by 0.2-0.3 % — a known defect of the
-QP backend on this near-degenerate LP, not yet fixed. The test uses seed 1 of each.
+PICNN seeds 0-5: 2.6e-4, 1.2e-6, 3.2e-5, 9.4e-6, 4.7e-4, 1.7e-4 (best of h = 1e-5, 3e-6). At
+seeds 3 and 4 our KKT adjoint was 0.2-0.3 % off the dense cvxpylayers reference (4212.89 vs
+4221.69, -1264.06 vs -1267.98): PIQP left an inequality with dual and slack both small, and
+"dual > slack" put it in the wrong active set. The backend now settles such ambiguous rows by
+polishing (``qp_backend.settle_active_set``) and equals the reference there (the last test).
+The FD test uses seed 1 of each.
 """
 
 import pytest
@@ -105,3 +107,32 @@ def test_finite_difference_refuses_a_non_positive_step():
     case = CASES["storage_box"](batch=1)
     with pytest.raises(ValueError, match="h must be positive"):
         case.finite_difference(case.build(), 0.0)
+
+
+#: the dense cvxpylayers reference of ``CASES["ieee13_picnn"](batch=3, seed=s).directional`` (diffcp's
+#: exact adjoint, computed with ``case.build(backend="cvxpylayers")``; ~5 min per seed here, so
+#: not recomputed in the suite)
+IEEE13_PICNN_REFERENCE = {3: 4221.6857, 4: -1267.9780}
+
+
+@pytest.mark.parametrize("seed", [3, 4])
+def test_ieee13_picnn_ambiguous_active_set_is_settled_to_the_reference_gradient(seed, monkeypatch):
+    """IEEE-13 PICNN seeds 3 and 4: PIQP leaves an inequality with dual 1.2e-4 / slack 3.7e-6
+    (seed 3; 1.2e-3 / 1.0e-6 at seed 4), which "dual > slack" counts as active; the true set has
+    it inactive. Polishing settles it: the gradient equals the dense cvxpylayers reference (it
+    was 0.2-0.3 % off: 4212.89 and -1264.06), is the same whichever solver solved the QP (PIQP's
+    and Clarabel's differed under the old rule: -1264.06 vs -1263.81 at seed 4) and at seed 3
+    equals central FD (FD is not stable below 5e-4 at seed 4)."""
+    from tbro.layers import qp_backend
+
+    case = CASES["ieee13_picnn"](batch=3, seed=seed)
+    layer = case.build()
+    an = case.directional(layer)
+    assert an == pytest.approx(IEEE13_PICNN_REFERENCE[seed], rel=1e-5)
+    layer.backend.solver_args = {"solver": "clarabel"}
+    assert case.directional(layer) == pytest.approx(an, rel=1e-6)
+    layer.backend.solver_args = {}
+    if seed == 3:
+        assert an == pytest.approx(case.finite_difference(layer, 1e-5), rel=1e-4)
+    monkeypatch.setattr(qp_backend, "AMBIGUOUS_RATIO", 1.0)  # no row is ambiguous: old rule
+    assert abs(case.directional(layer) - an) > 1e-3 * abs(an)

@@ -284,3 +284,38 @@ def test_dense_and_sparse_paths_agree_and_auto_picks_by_size(monkeypatch):
     assert auto.backend.last_dense is False
     with pytest.raises(ValueError, match="dense"):
         RobustLayer.from_robust(rp, variables=[x], solver_args={"dense": "yes"})
+
+
+@pytest.mark.parametrize("dense", [False, True])
+def test_polishing_settles_ambiguous_inequalities_and_leaves_clear_ones(dense):
+    """``min ½‖x‖² + qᵀx s.t. x ≤ b`` with q = (−2, −1, 1, −3), b = (1, 5, 0, 3): the solution
+    is x = (1, 1, −1, 3), rows 0 and 3 active (duals 1, 0), rows 1 and 2 inactive (slacks 4, 1).
+    Reported (dual, slack) pairs within AMBIGUOUS_RATIO of each other are settled to the true
+    set whichever way "dual > slack" put them; clear rows are never moved."""
+    import scipy.sparse as sp
+
+    from tbro.layers import qp_backend as qb
+
+    p = np.eye(4)
+    a = np.eye(4)
+    b = np.array([1.0, 5.0, 0.0, 3.0])
+    q = np.array([-2.0, -1.0, 1.0, -3.0])
+    true = np.array([True, False, False, True])
+    pm, am = (p, a) if dense else (sp.csc_matrix(p), sp.csc_matrix(a))
+    # row 0 active (dual 1) reported as dual 2e-6 < slack 1e-5: ambiguous, wrongly inactive;
+    # row 1 inactive reported as dual 3e-5 > slack 1e-6: ambiguous, wrongly active;
+    # row 3 (dual exactly 0 at the solution: weakly active) reported clear as active
+    z = np.array([2e-6, 3e-5, 1e-12, 1.0])
+    s = np.array([1e-5, 1e-6, 1.0, 1e-12])
+    act, system, note = qb.settle_active_set(pm, am, b, q, z, s, 0, 4, dense)
+    assert note is None
+    assert np.array_equal(act, true)
+    assert system.k == 2
+    # the KKT system returned is that of the settled set: its solution is the QP's
+    xh, zh, _ = system.solve_rhs(np.concatenate([-q, b[act]]))
+    assert np.allclose(xh, [1.0, 1.0, -1.0, 3.0]) and np.allclose(zh, [1.0, 0.0], atol=1e-9)
+    # without ambiguity (every pair clear) the rule "dual > slack" stands, even where wrong
+    z_clear = np.array([1e-12, 1.0, 1e-12, 1.0])
+    s_clear = np.array([1.0, 1e-12, 1.0, 1e-12])
+    act, system, note = qb.settle_active_set(pm, am, b, q, z_clear, s_clear, 0, 4, dense)
+    assert note is None and np.array_equal(act, [False, True, False, True])
