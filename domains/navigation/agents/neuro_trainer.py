@@ -20,7 +20,8 @@ step is :class:`~tbro_domains.navigation.agents.neuro_acting.NeuroActing`), and 
   ``π_net`` and the PICNN's prediction loss are added to that direction;
 * logs the size of each surrogate's gradient on the PICNN's parameters (``picnn_env_grad``,
   ``picnn_task_grad``: the norms of ∇L_env and ∇L_task restricted to the PICNN, before they are
-  combined), the measure of how much the task reaches the sets;
+  combined), the measure of how much the task reaches the sets (with the weighted sum: the first
+  minibatch's; the later ones take one backward pass of the weighted loss, the same gradient);
 * then recalibrates ``q`` from the buffer of past rollouts' (x_i, true cell) pairs; the next
   rollout acts with it and logs its empirical coverage on its own (held-out) pairs.
 
@@ -352,6 +353,7 @@ class NeuroTrainer(PPOTrainer):
                  "task_adv_mean": float(st.task_advantages.mean()),
                  "task_adv_std": float(st.task_advantages.std())}
         params = [p for p in self.policy.parameters() if p.requires_grad]
+        weighted = isinstance(self.aggregator, WeightedSum)
         first = True
         for _ in range(cfg.epochs):
             for mb in st.minibatches(cfg.num_minibatches, self.generator):
@@ -360,6 +362,13 @@ class NeuroTrainer(PPOTrainer):
                 if self.nc.task_weight == 0.0:  # no task stream: plain PPO on the env surrogate
                     (l_env + shared).backward()
                     weights = torch.tensor([1.0, 0.0])
+                elif weighted and not first:
+                    # Σ w_i ∇L_i + ∇shared = ∇(Σ w_i L_i + shared): one backward pass (one
+                    # adjoint through the planner) instead of three; the PICNN gradient norms
+                    # are the first minibatch's, logged by _aggregate
+                    w = self.aggregator.weights
+                    (float(w[0]) * l_env + float(w[1]) * l_task + shared).backward()
+                    weights = w.float()
                 else:
                     self._aggregate(l_env, l_task, shared, params)
                     logs["picnn_env_grad"], logs["picnn_task_grad"] = self.last_picnn_grad
@@ -375,8 +384,10 @@ class NeuroTrainer(PPOTrainer):
                 sums["grad_norm"] = sums.get("grad_norm", 0.0) + float(gn)
                 first = False
         n = cfg.epochs * cfg.num_minibatches
-        if "logp_gap" in sums:
-            sums["logp_gap"] *= n  # update() divides every sum by n; this one is a single value
+        # update() divides every sum by n; these are the first minibatch's single values
+        for key in ("logp_gap",) + (("picnn_env_grad", "picnn_task_grad") if weighted else ()):
+            if key in sums:
+                sums[key] *= n
 
     def _aggregate(self, l_env: Tensor, l_task: Tensor, shared: Tensor,
                    params: list[torch.nn.Parameter]) -> None:

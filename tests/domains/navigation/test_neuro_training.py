@@ -217,6 +217,35 @@ def test_the_ppo_surrogate_reaches_the_picnn_only_through_the_planner(ablation):
         assert sum(float(g.abs().sum()) for g in pg if g is not None) > 0
 
 
+@pytest.mark.parametrize("objective", ["potential", "realized"])
+def test_weighted_sum_in_one_backward_pass_equals_the_aggregated_gradients(objective):
+    """The weighted sum's later minibatches take one backward pass of ``w·L + shared``; that
+    gradient equals ``_aggregate``'s (the two surrogates' gradients combined, plus the shared
+    losses') on every parameter, the PICNN's included, on a calibrated rollout."""
+    tr = trainer("smon", NeuroConfig(picnn_hidden=8, aggregator="weighted", alpha=ALPHA,
+                                     task_objective=objective), total=2)
+    tr.train_update()
+    tr.collect()
+    tr.close()
+    st = tr.storage
+    stats = {"adv_mean": float(st.advantages.mean()), "adv_std": float(st.advantages.std()),
+             "task_adv_mean": float(st.task_advantages.mean()),
+             "task_adv_std": float(st.task_advantages.std())}
+    params = [p for p in tr.policy.parameters() if p.requires_grad]
+    mb = next(st.minibatches(1, torch.Generator().manual_seed(0)))
+    l_env, l_task, shared, _ = tr.minibatch_losses(mb, 0.2, stats)
+    tr._aggregate(l_env, l_task, shared, params)
+    ref = [p.grad.clone() for p in params]
+    assert float(tr.last_picnn_grad[0]) > 0  # the env surrogate reaches the PICNN
+    for p in params:
+        p.grad = None
+    l_env, l_task, shared, _ = tr.minibatch_losses(mb, 0.2, stats)
+    w = tr.aggregator.weights
+    (float(w[0]) * l_env + float(w[1]) * l_task + shared).backward()
+    for p, g in zip(params, ref, strict=True):
+        assert torch.allclose(p.grad, g, rtol=1e-5, atol=1e-7)
+
+
 def test_belief_heatmap_shows_the_distribution():
     from tbro_domains.navigation.agents.neuro_render import belief_heatmap
 
