@@ -9,10 +9,10 @@ residual check as the other backends (scaled primal and dual residuals and compl
 below ``residual_tol``) or comes back NaN with ``ok = False`` and a reason.
 
 Backward: the exact active-set KKT adjoint of :mod:`tbro.layers.qp_backend`, batched. With the
-active set ``𝒜`` (the equalities and the inequalities whose dual exceeds their slack; unlike
-the ``qp`` backend, rows whose dual and slack are both small are not polished, see
-:func:`tbro.layers.qp_backend.settle_active_set`) one dense
-solve per member of
+active set ``𝒜`` (the equalities and the inequalities whose dual exceeds their slack; rows
+whose dual and slack are within ``AMBIGUOUS_RATIO`` of each other are settled by polishing, on
+the CPU, exactly as in the ``qp`` backend: :func:`tbro.layers.qp_backend.settle_active_set`)
+one dense solve per member of
 
     [ P        Aᵀ D ] [u]   [g]
     [ D A    I − D  ] [v] = [0]        D = diag(1 if row ∈ 𝒜 else 0)
@@ -41,6 +41,7 @@ import scipy.sparse as sp
 import torch
 from torch import Tensor
 
+from tbro.layers import qp_backend
 from tbro.layers.backend import BackendOutput, LayerBackend
 from tbro.layers.canonical import canonical_qp
 from tbro.layers.dense_ipm import DEFAULT_MAX_ITER, DEFAULT_TOL, scaled_residuals, solve_qp_batch
@@ -72,13 +73,35 @@ def _check_args(args: dict[str, Any]) -> dict[str, Any]:
     return args
 
 
-def _adjoint(P: Tensor, A: Tensor, x: Tensor, z: Tensor, s: Tensor, nz: int, g: Tensor,
+def active_sets(P: Tensor, q: Tensor, A: Tensor, b: Tensor, z: Tensor, s: Tensor, nz: int,
+                ok: Tensor) -> tuple[Tensor, list[str]]:
+    """``(active (B, m), notes)``: the equalities, the inequalities whose dual exceeds their
+    slack, and, for a solved member with a row whose dual and slack are within
+    ``qp_backend.AMBIGUOUS_RATIO`` of each other, the set polishing settles (on the CPU, the
+    ``qp`` backend's :func:`~tbro.layers.qp_backend.settle_active_set`)."""
+    B, m, _ = A.shape
+    active = torch.ones(B, m, dtype=torch.bool, device=A.device)
+    zi = z[:, nz:]
+    active[:, nz:] = zi > s
+    ratio = qp_backend.AMBIGUOUS_RATIO
+    amb = ((zi < ratio * s) & (s < ratio * zi)).any(1) & ok
+    notes = []
+    for i in torch.nonzero(amb).flatten().tolist():
+        ful = torch.cat([s.new_zeros(nz), s[i]])
+        act, _, note = qp_backend.settle_active_set(
+            *(t.detach().cpu().numpy() for t in (P[i], A[i], b[i], q[i], z[i], ful)),
+            nz, m - nz, True)
+        active[i] = torch.from_numpy(act).to(active.device)
+        if note:
+            notes.append(f"member {i}: {note}")
+    return active, notes
+
+
+def _adjoint(P: Tensor, A: Tensor, x: Tensor, z: Tensor, active: Tensor, g: Tensor,
              reg: float = 1e-11, refine: int = 4
              ) -> tuple[Tensor, Tensor, Tensor, Tensor, Tensor]:
     """The active-set KKT adjoint for a chunk: ``(∂P, ∂q, ∂A, ∂b, relative residual)``."""
     B, m, n = A.shape
-    active = torch.ones(B, m, dtype=torch.bool, device=A.device)
-    active[:, nz:] = z[:, nz:] > s
     d = active.to(A.dtype)
     K = torch.cat([torch.cat([P, A.transpose(1, 2) * d.unsqueeze(1)], 2),
                    torch.cat([d.unsqueeze(2) * A, torch.diag_embed(1.0 - d)], 2)], 1)
@@ -140,26 +163,27 @@ class _DenseSolve(torch.autograd.Function):
         backend.last_duals = torch.where(ok.unsqueeze(1), z, torch.full_like(z, float("nan"))
                                          ).cpu().numpy()
         backend.last_iterations = it.cpu().numpy()
-        ctx.save_for_backward(P64, A64, x, z, s, ok)
+        ctx.save_for_backward(P64, q64, A64, b64, x, z, s, ok)
         ctx.backend, ctx.chunk, ctx.dtype = backend, chunk, q.dtype
         ctx.mark_non_differentiable(ok)
         return x.to(q.dtype), ok
 
     @staticmethod
     def backward(ctx: Any, gx: Tensor, _gok: Tensor) -> tuple[Any, ...]:
-        P, A, x, z, s, ok = ctx.saved_tensors
+        P, q, A, b, x, z, s, ok = ctx.saved_tensors
         nz = ctx.backend.canon.dims.zero
         g = torch.where(ok.unsqueeze(1), gx.to(torch.float64), torch.zeros_like(x))
         x0 = torch.nan_to_num(x)
+        active, notes = active_sets(P, q, A, b, z, s, nz, ok)
         outs: list[list[Tensor]] = [[], [], [], [], []]
         for lo in range(0, x.shape[0], ctx.chunk):
             sl = slice(lo, lo + ctx.chunk)
-            for acc, t in zip(outs, _adjoint(P[sl], A[sl], x0[sl], z[sl], s[sl], nz, g[sl]),
+            for acc, t in zip(outs, _adjoint(P[sl], A[sl], x0[sl], z[sl], active[sl], g[sl]),
                               strict=True):
                 acc.append(t)
         gP, gq, gA, gb, res = (torch.cat(t) for t in outs)
         keep = ok & (g != 0).any(1)
-        ctx.backend.last_backward_notes = [
+        ctx.backend.last_backward_notes = notes + [
             f"member {i}: singular KKT system (residual {float(res[i]):.1e}); the gradient is "
             "that of the regularised system"
             for i in torch.nonzero(keep & (res > 1e-8)).flatten().tolist()]

@@ -213,3 +213,30 @@ def test_float32_in_float32_out_and_bad_input_raises():
     soc = cp.Problem(cp.Minimize(cp.norm(y - t, 2)))
     with pytest.raises(UnsupportedProblemError, match="'dense' backend takes LP/QP"):
         RobustLayer(soc, [t], [y], backend="dense")
+
+
+def test_ambiguous_active_sets_are_polished_as_in_the_qp_backend():
+    """``min ½‖x‖² + qᵀx s.t. x ≤ b`` (q = (−2, −1, 1, −3), b = (1, 5, 0, 3)): x* = (1, 1, −1, 3),
+    rows 0 and 3 active. Member 0 reports ambiguous (dual, slack) pairs that "dual > slack"
+    gets wrong (rows 0 / 1); polishing settles them, and the adjoint then gives the true
+    ∂(1ᵀx*)/∂q = −(0, 1, 1, 0) (the plain rule would give −(1, 0, 1, 0)). Member 1 reports
+    clear pairs (kept as they are, even where wrong); member 2 failed (not polished)."""
+    from tbro.layers.dense_backend import _adjoint, active_sets
+
+    P = torch.eye(4, dtype=torch.float64).expand(3, 4, 4)
+    A = P.clone()
+    b = torch.tensor([1.0, 5.0, 0.0, 3.0], dtype=torch.float64).expand(3, 4)
+    q = torch.tensor([-2.0, -1.0, 1.0, -3.0], dtype=torch.float64).expand(3, 4)
+    x = torch.tensor([1.0, 1.0, -1.0, 3.0], dtype=torch.float64).expand(3, 4)
+    z = torch.tensor([[2e-6, 3e-5, 1e-12, 1.0], [1e-12, 1.0, 1e-12, 1.0],
+                      [2e-6, 3e-5, 1e-12, 1.0]], dtype=torch.float64)
+    s = torch.tensor([[1e-5, 1e-6, 1.0, 1e-12], [1.0, 1e-12, 1.0, 1e-12],
+                      [1e-5, 1e-6, 1.0, 1e-12]], dtype=torch.float64)
+    ok = torch.tensor([True, True, False])
+    active, notes = active_sets(P, q, A, b, z, s, 0, ok)
+    assert notes == []
+    assert active.tolist() == [[True, False, False, True], [False, True, False, True],
+                               [False, True, False, True]]
+    _, gq, _, _, _ = _adjoint(P, A, x, z, active, torch.ones(3, 4, dtype=torch.float64))
+    assert torch.allclose(gq[0], -torch.tensor([0.0, 1.0, 1.0, 0.0], dtype=torch.float64))
+    assert torch.allclose(gq[1], -torch.tensor([1.0, 0.0, 1.0, 0.0], dtype=torch.float64))
