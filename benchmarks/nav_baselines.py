@@ -78,6 +78,14 @@ NEURO_NAMES = {
     "eto_env_only": "NeuRO, ETO sets",
 }
 SPLITS = ("test", "test_family")
+
+
+def agent_order(agent: str) -> tuple[int, str]:
+    """Sort key of agents in tables and plots: the baselines, then the NeuRO arms, then others."""
+    order = list(AGENT_NAMES) + list(NEURO_ARMS)
+    return (order.index(agent) if agent in order else len(order), agent)
+
+
 CURVE_KEYS = ("update", "frames", "episodes", "ep_return", "ep_success", "ep_progress", "fps")
 
 
@@ -248,10 +256,7 @@ def table(rows: list[dict[str, str]]) -> str:
         + " | ".join(m.upper() if len(m) == 3 else m.capitalize() for m in METRICS) + " |",
         "|---|---|---|---|---|---|" + "---|" * len(METRICS),
     ]
-    order = list(AGENT_NAMES) + list(NEURO_ARMS)
-    for key in sorted(groups, key=lambda g: (SPLITS.index(g[0]), g[1],
-                                             order.index(g[2]) if g[2] in order else len(order),
-                                             g[2])):
+    for key in sorted(groups, key=lambda g: (SPLITS.index(g[0]), g[1], agent_order(g[2]))):
         rs = groups[key]
         by_seed: dict[str, set[int]] = {}
         for r in rs:
@@ -308,9 +313,7 @@ def plot_curves(curves: list[dict[str, str]], path: Path, bins: int = 40) -> Non
     top = max(float(r["frames"]) for r in curves)
     edges = np.linspace(0, top, bins + 1)
     for ax, task in zip(axes[0], tasks, strict=True):
-        for agent in sorted({r["agent"] for r in curves},
-                            key=lambda a: (list(AGENT_NAMES) + list(NEURO_ARMS)).index(a)
-                            if a in AGENT_NAMES or a in NEURO_ARMS else 99):
+        for agent in sorted({r["agent"] for r in curves}, key=agent_order):
             rs = [r for r in curves if r["task"] == task and r["agent"] == agent]
             if not rs:
                 continue
