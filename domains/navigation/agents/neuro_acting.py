@@ -5,6 +5,7 @@ act with exactly the same policy."""
 
 from __future__ import annotations
 
+import math
 from dataclasses import replace
 from typing import Any
 
@@ -83,13 +84,24 @@ def sample_mixture(probs: Tensor, generator: torch.Generator, deterministic: boo
 @torch.no_grad()
 def evaluate_neuro(policy: NeuroPolicy, make_env: EnvFactory, episodes: int, num_envs: int = 4,
                    seed: int = 0, deterministic: bool = False,
-                   variant: str | None = None) -> list[dict[str, float]]:
+                   variant: str | None = None, q: float | None = None,
+                   pairs: list[tuple[Tensor, Tensor]] | None = None) -> list[dict[str, float]]:
     """:func:`~tbro_domains.navigation.agents.ppo.evaluate_policy` for the NeuRO agent: acts with
     the mixture (the planner of ``policy.neuro``, the calibrated ``policy.q``). ``variant``
     swaps the planner (e.g. U-MON* / S-MON* / S-MON# on S-MON) without retraining: the sets
-    and ``q`` are the same, only the game changes."""
+    and ``q`` are the same, only the game changes; ``q`` replaces the calibrated threshold
+    (e.g. one recalibrated at another α), the sets and the network being the same.
+
+    Where the envs carry privileged info (NeuRO's envs do), every episode also counts its
+    (step, remaining target) pairs: ``pairs``, ``covered`` (the true planning cell is in the
+    target's set, ``g(x_i, e_cell) ≤ q``) and ``pred_errors`` (the most likely cell,
+    ``argmin_v g(x_i, e_v)``, is not the true one); with ``pairs`` given, the ``(x_i, cell)``
+    pairs are appended to it (calibration data for :func:`recalibrated_threshold`)."""
     if episodes < 1:
         raise ValueError(f"episodes must be >= 1, got {episodes}")
+    if q is not None and not (isinstance(q, int | float) and not math.isnan(q)):
+        raise ValueError(f"q must be a number (or None for the calibrated policy.q), got {q!r}")
+    q_act = float(policy.q) if q is None else float(q)
     num_envs = max(1, min(num_envs, episodes))
     quota = [episodes // num_envs + (1 if i < episodes % num_envs else 0) for i in range(num_envs)]
     envs = make_vector_env(make_env, num_envs)
@@ -100,16 +112,20 @@ def evaluate_neuro(policy: NeuroPolicy, make_env: EnvFactory, episodes: int, num
         nc = policy.neuro if variant is None else replace(policy.neuro, variant=variant)
         acting = NeuroActing(policy, make_planner(nc, policy.picnn, env0.task, nc.act_smoothed),
                              n_slots)
-        obs, _ = envs.reset(seed=[int(seed) * 10_007 + i for i in range(num_envs)])
+        obs, infos = envs.reset(seed=[int(seed) * 10_007 + i for i in range(num_envs)])
         o = obs_to_tensors(obs)
         h = policy.initial_state(num_envs)
         masks = torch.zeros(num_envs)
         ret = np.zeros(num_envs)
         steps = np.zeros(num_envs, dtype=np.int64)
+        counts = np.zeros((num_envs, 3))  # pairs, covered, prediction errors of the episode
+        privileged = isinstance(infos.get("privileged"), dict)
         results: list[list[dict[str, float]]] = [[] for _ in range(num_envs)]
         while any(len(results[i]) < quota[i] for i in range(num_envs)):
-            out = acting.step(o, h, masks, steps, float(policy.q))
+            out = acting.step(o, h, masks, steps, q_act)
             h = out["h"]
+            if privileged:
+                counts += _set_counts(policy, out, infos, q_act, pairs)
             a = sample_mixture(out["probs"], gen, deterministic)
             obs, rew, term, trunc, infos = envs.step(a.numpy())
             ret += np.asarray(rew, dtype=np.float64)
@@ -119,14 +135,61 @@ def evaluate_neuro(policy: NeuroPolicy, make_env: EnvFactory, episodes: int, num
                 if len(results[i]) < quota[i]:
                     ep = finished_episode_metrics(infos, int(i))
                     ep.update({"return": float(ret[i]), "env": int(i), "episode": len(results[i])})
+                    if privileged:
+                        ep.update(zip(("pairs", "covered", "pred_errors"),
+                                      counts[i].tolist(), strict=True))
                     results[i].append(ep)
                 ret[i] = 0.0
                 steps[i] = 0
+                counts[i] = 0.0
             o = obs_to_tensors(obs)
             masks = torch.as_tensor(1.0 - done.astype(np.float32))
     finally:
         envs.close()
     return [ep for per_env in results for ep in per_env]
+
+
+def _set_counts(policy: NeuroPolicy, out: dict[str, Tensor], infos: dict[str, Any], q: float,
+                pairs: list[tuple[Tensor, Tensor]] | None) -> np.ndarray:
+    """(N, 3) per env: the step's (remaining target) pairs, how many have their true cell in
+    the set (score ≤ q) and how many a wrong most likely cell; appends the pairs to ``pairs``."""
+    from tbro_domains.navigation.agents.neuro_trainer import true_cells
+
+    nc = policy.neuro
+    cats = out["cats"]
+    cells = true_cells(infos, cats, nc.E, nc.cell)              # (N, n_slots), −1: none
+    have = cells >= 0
+    counts = np.zeros((cats.shape[0], 3))
+    if not bool(have.any()):
+        return counts
+    x = policy.target_features(out["h"], cats)[have.reshape(-1)]
+    c = cells[have]
+    scores = policy.cell_scores(x)                              # (M, V)
+    covered = scores.gather(1, c.unsqueeze(1)).squeeze(1) <= q
+    wrong = scores.argmin(1) != c
+    env = torch.nonzero(have)[:, 0].numpy()
+    np.add.at(counts[:, 0], env, 1.0)
+    np.add.at(counts[:, 1], env, covered.double().numpy())
+    np.add.at(counts[:, 2], env, wrong.double().numpy())
+    if pairs is not None:
+        pairs.append((x.detach().clone(), c.clone()))
+    return counts
+
+
+def recalibrated_threshold(policy: NeuroPolicy, pairs: list[tuple[Tensor, Tensor]],
+                           alpha: float) -> float:
+    """The split-conformal ``q`` at level ``alpha`` of the current PICNN's scores on
+    ``pairs`` (collected by :func:`evaluate_neuro`, e.g. on the training layouts), as the
+    trainer's calibrator computes it (+inf when there are too few pairs)."""
+    from tbro_domains.navigation.agents.rollout_calibration import RolloutCalibrator
+
+    if not pairs:
+        raise ValueError("pairs is empty: collect calibration pairs with evaluate_neuro first")
+    x = torch.cat([p[0] for p in pairs])
+    c = torch.cat([p[1] for p in pairs])
+    cal = RolloutCalibrator(alpha, policy.x_dim, capacity=max(1, int(c.shape[0])))
+    cal.add(x, c)
+    return cal.recalibrate(lambda xs, cs: policy.score(xs, cs))
 
 
 class NeuroActor:
