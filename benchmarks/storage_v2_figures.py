@@ -40,7 +40,11 @@ DEFAULT_TABLES = {
     "box_cqr": RESULTS / "storage_e2e_selected_box_cqr_v2.csv",
     "picnn": RESULTS / "storage_e2e_selected_picnn.csv",
     "ellipsoid": RESULTS / "storage_e2e_selected_ellipsoid.csv",
+    # the PICNN width and ε chosen on validation (storage_picnn_selection.md): hidden 64, ε 0.002
+    "picnn64": RESULTS / "storage_v2_picnn64.csv",
 }
+#: table labels that are not a set kind themselves: label -> the rows' ``set``
+SET_OF = {"picnn64": "picnn"}
 METHOD_ORDER = ("oracle", "nominal", "eto", "eto_online", "e2e", "e2e_online")
 STYLE = {
     "oracle": dict(color="k", marker="*", ls="--"),
@@ -61,8 +65,8 @@ COVERAGE_TOL = 0.02
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--table", action="append", default=[], metavar="SET=CSV",
-                   help="a set kind and its benchmark table (repeatable; default: the four "
-                   "storage_e2e_selected_* tables)")
+                   help="a set kind (or a label of SET_OF) and its benchmark table (repeatable; "
+                   "default: DEFAULT_TABLES)")
     p.add_argument("--out-prefix", default=str(RESULTS / "storage_v2"),
                    help="output prefix: <prefix>_overview.md/.csv/.json, <prefix>_task_loss_vs_alpha.png, "
                    "<prefix>_coverage_vs_alpha.png")
@@ -92,9 +96,11 @@ def load_set(kind: str, csv: Path) -> pd.DataFrame:
     if online.exists():
         frames.append(pd.read_csv(online))
     rows = pd.concat(frames, ignore_index=True)
-    rows = rows[(rows["set"] == kind) & (rows["failed"].astype(str).str.lower() != "true")]
+    set_kind = SET_OF.get(kind, kind)
+    rows = rows[(rows["set"] == set_kind)
+                & (rows["failed"].astype(str).str.lower() != "true")]
     if rows.empty:
-        raise SystemExit(f"{csv} has no finished rows of set {kind!r}")
+        raise SystemExit(f"{csv} has no finished rows of set {set_kind!r}")
     hashes = sorted(set(rows["code_hash"].astype(str)))
     if len(hashes) > 1:
         raise SystemExit(f"{kind}: rows of {len(hashes)} code versions ({', '.join(hashes)}) in "
@@ -167,8 +173,12 @@ def statement(tables: dict[str, Path], tol: float = COVERAGE_TOL) -> pd.DataFram
             "vs_eto": _paired(csv.with_name(csv.stem + "_paired_vs_eto.csv"), "e2e", "eto"),
             "vs_nominal": _paired(csv.with_name(csv.stem + "_paired_vs_nominal.csv"), "e2e",
                                   "nominal"),
-            "online_vs_nominal": _paired(csv.with_name(csv.stem + "_online_paired.csv"),
-                                         "e2e_online", "nominal"),
+            # online recalibration run afterwards (storage_online_recalibration.py), else the
+            # benchmark's own e2e_online method
+            "online_vs_nominal": (
+                _paired(csv.with_name(csv.stem + "_online_paired.csv"), "e2e_online", "nominal")
+                or _paired(csv.with_name(csv.stem + "_paired_vs_nominal.csv"), "e2e_online",
+                           "nominal")),
         }
         for alpha in sorted(set(rows["alpha"].astype(float))):
             at = rows[(rows["alpha"] - alpha).abs() < 1e-12]

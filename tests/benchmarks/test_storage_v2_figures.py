@@ -172,3 +172,24 @@ def test_statement_refuses_a_stale_paired_file(tmp_path: Path) -> None:
     _paired_csv(tmp_path / "t_paired_vs_nominal.csv", "e2e", "nominal", [(0.1, 1.5, 2)])
     with pytest.raises(SystemExit, match="2 seeds, the table 3"):
         statement({"box_add": csv})
+
+
+def test_a_label_reads_its_set_and_online_rows_from_the_benchmark_itself(tmp_path: Path) -> None:
+    """``picnn64`` (SET_OF) is a second table of set ``picnn``; with no ``_online_paired.csv``
+    the online row comes from the benchmark's own ``e2e_online`` paired rows."""
+    csv = tmp_path / "p.csv"
+    pd.concat([rows("picnn"), online_rows("picnn")]).to_csv(csv, index=False)
+    _paired_csv(tmp_path / "p_paired_vs_nominal.csv", "e2e", "nominal", [(0.1, -0.3, 3)])
+    extra = pd.read_csv(tmp_path / "p_paired_vs_nominal.csv").assign(method="e2e_online",
+                                                                     mean_diff=-0.2)
+    pd.concat([pd.read_csv(tmp_path / "p_paired_vs_nominal.csv"), extra]).to_csv(
+        tmp_path / "p_paired_vs_nominal.csv", index=False)
+    got = statement({"picnn64": csv}).set_index("alpha")
+    assert got.loc[0.1, "set"] == "picnn64"
+    assert got.loc[0.1, "vs_nominal"] == -0.3 and got.loc[0.1, "online_vs_nominal"] == -0.2
+    assert got.loc[0.1, "coverage_online"] == pytest.approx(0.88)
+    assert len(load_set("picnn64", csv)) == len(rows("picnn")) + 3
+    box = tmp_path / "b.csv"
+    rows("box_add").to_csv(box, index=False)
+    with pytest.raises(SystemExit, match="no finished rows of set 'picnn'"):
+        load_set("picnn64", box)
