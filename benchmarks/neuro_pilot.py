@@ -21,6 +21,9 @@ network, PPO defaults):
 - ``eto``: the PICNN trained by its prediction loss only (no task gradient through the
   planner): what training the sets for the task adds;
 - ``nominal_planner_env_only``, ``eto_env_only``: those two ablations of ``neuro_env_only``;
+- ``neuro_realized_gated`` / ``nominal_planner_realized_gated``: ``neuro_realized`` and its
+  nominal-planner ablation with ``plan_gate="in_grid"``: a target enters the game only where
+  its calibrated set excludes the outside cell (elsewhere the network's policy acts);
 - ``neuro_realized`` (weighted 0.8 / 0.2) and ``neuro_realized_gvm``: the decision-focused task
   objective (``NeuroConfig.task_objective="realized"``: the plans' realized search cost at the
   true target cells, through the LP) instead of the potential stream's surrogate, which has zero
@@ -91,6 +94,15 @@ ARMS: dict[str, tuple[str, dict[str, Any] | None]] = {
     # FOUND's success radius is then the agent's own planning cell (the domain's rule)
     "neuro_realized_cell3": ("neuro", {"task_objective": "realized", "aggregator": "weighted",
                                        "cell": 3, "success_radius": 0}),
+    # neuro_realized with the planner gated on the sets: only targets whose calibrated set
+    # excludes the outside cell enter the game, the network's policy acts on the other steps
+    # (NeuroConfig.plan_gate="in_grid"); and its nominal-planner ablation
+    "neuro_realized_gated": ("neuro", {"task_objective": "realized", "aggregator": "weighted",
+                                       "plan_gate": "in_grid"}),
+    "nominal_planner_realized_gated": ("neuro", {"task_objective": "realized",
+                                                 "aggregator": "weighted",
+                                                 "ablation": "nominal_planner",
+                                                 "plan_gate": "in_grid"}),
 }
 SPLITS = ("test", "test_family")
 NEURO_LOG = ("coverage", "calib_q", "picnn_task_grad", "picnn_env_grad", "sets_informative",

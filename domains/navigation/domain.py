@@ -50,7 +50,7 @@ EVAL_ONLY = ("seeds", "eval_splits", "eval_episodes", "eval_deterministic", "ren
 #: baselines' existing run folders still resume)
 NEURO_KEYS = ("task_weight", "alpha", "plan_E", "plan_cell", "plan_tau", "plan_every",
               "plan_temperature", "plan_outside", "planner", "aggregator", "act_planner",
-              "ablation", "task_objective")
+              "ablation", "task_objective", "plan_gate")
 
 
 @dataclass(frozen=True)
@@ -150,6 +150,10 @@ class NavigationConfig:
     """NeuRO only: the second objective beside the env surrogate: the PPO surrogate of the
     potential-based task stream, or the plans' realized search cost at the true target cells
     through the LP (decision-focused; NeuroConfig.task_objective)."""
+    plan_gate: Literal["always", "in_grid"] = "always"
+    """NeuRO only: every remaining target enters the planner's game, or only those whose
+    calibrated set excludes the outside cell (the sets locate them in the planning grid;
+    NeuroConfig.plan_gate)."""
 
     def __post_init__(self) -> None:
         if self.agent not in AGENTS and self.agent != NEURO_AGENT:
@@ -266,6 +270,7 @@ class NavigationConfig:
             act_smoothed=self.act_planner == "smoothed",
             ablation=self.ablation,
             task_objective=self.task_objective,
+            plan_gate=self.plan_gate,
         )
 
     def training_meta(self, seed: int) -> dict[str, Any]:

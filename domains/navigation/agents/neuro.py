@@ -44,6 +44,8 @@ ABLATIONS = ("none", "nominal_planner", "eto")
 #: NeuroConfig.task_objective values: the PPO surrogate of the potential-based task stream, or
 #: the plans' realized search cost at the true target cells (a decision-focused loss)
 TASK_OBJECTIVES = ("potential", "realized")
+#: which targets enter the planner's game (``NeuroConfig.plan_gate``)
+PLAN_GATES = ("always", "in_grid")
 
 
 @dataclass(frozen=True)
@@ -90,7 +92,14 @@ class NeuroConfig:
     plan's realized search cost at the true target cells (``SearchPlanner.realized_cost``),
     differentiated through the LP into the PICNN and the GRU — the E2E loss of the storage
     domain, here with the true cell as the data. With ``ablation="eto"`` it has no gradient
-    and the environment surrogate is used alone.
+    and the environment surrogate is used alone. ``plan_gate``: ``"always"`` (the default) puts
+    every remaining target into the game; ``"in_grid"`` only the targets whose calibrated set
+    excludes the outside cell (``g(x_i, e_outside) > q``: the set says the target is in the
+    planning grid). With the outside cell possible, the in-grid game plans against a
+    counterfactual (the target inside the grid, where it is in most steps not), and the game
+    with the outside cell gives every plan the same value; the gate lets the planner act only
+    where its sets locate the target, and ``π_net`` act elsewhere (a step with no target in
+    the game is not planned).
     """
 
     task_weight: float = 0.2
@@ -118,6 +127,7 @@ class NeuroConfig:
     ablation: str = "none"
     outside_in_game: bool = False
     task_objective: str = "potential"
+    plan_gate: str = "always"
 
     def __post_init__(self) -> None:
         tw = self.task_weight
@@ -154,6 +164,9 @@ class NeuroConfig:
         if self.task_objective not in TASK_OBJECTIVES:
             raise ValueError(f"NeuroConfig.task_objective must be one of {list(TASK_OBJECTIVES)}, "
                              f"got {self.task_objective!r}")
+        if self.plan_gate not in PLAN_GATES:
+            raise ValueError(f"NeuroConfig.plan_gate must be one of {list(PLAN_GATES)}, got "
+                             f"{self.plan_gate!r}")
         if self.ablation not in ABLATIONS:
             raise ValueError(f"NeuroConfig.ablation must be one of {list(ABLATIONS)}, got "
                              f"{self.ablation!r}")
@@ -275,7 +288,8 @@ class TaskPlan:
     (M,) the fraction of the step's targets whose set is smaller than the whole simplex
     (``q < max_v g(x_i, e_v)``; only those carry a task gradient to the PICNN); ``realized``
     (M,) the plan's search cost at the true target cells (``planner.realized_cost``; 0 where
-    no plan was made), when ``plan_steps`` was given them, else None."""
+    no plan was made), when ``plan_steps`` was given them, else None; ``gated`` (M,) whether
+    some target entered the game (``plan_gate``; with ``"always"``: whether one remains)."""
 
     pi_task: Tensor
     value: Tensor
@@ -283,6 +297,24 @@ class TaskPlan:
     beliefs: Tensor
     informative: Tensor
     realized: Tensor | None = None
+    gated: Tensor | None = None
+
+
+def gate_in_grid(policy: NeuroPolicy, feats: Tensor, cats: Tensor, q: float
+                 ) -> tuple[Tensor, Tensor]:
+    """``(cats, order)`` for ``plan_gate="in_grid"``: the slots (M, S) whose target's set
+    excludes the outside cell (``g(x_i, e_outside) > q``) packed first, −1 for the others, and
+    the permutation ``order`` (M, S) with ``packed[:, j] = cats[:, order[:, j]]``. A decision,
+    not differentiated."""
+    M, S = cats.shape
+    V = policy.n_cells
+    with torch.no_grad():
+        x = policy.target_features(feats, cats)
+        outside = F.one_hot(torch.full((M * S,), V - 1), V).to(x.dtype)
+        keep = (cats >= 0) & (policy.picnn(x, outside).view(M, S) > q)
+    slot = torch.arange(S).expand(M, S)
+    order = torch.where(keep, slot, slot + S).argsort(1)
+    return torch.where(keep, cats, torch.full_like(cats, -1)).gather(1, order), order
 
 
 def plan_steps(policy: NeuroPolicy, planner: SearchPlanner | NominalPlanner, feats: Tensor,
@@ -296,6 +328,13 @@ def plan_steps(policy: NeuroPolicy, planner: SearchPlanner | NominalPlanner, fea
     planning cells (−1: none), adds the plans' realized search cost (``TaskPlan.realized``)."""
     M, S = cats.shape
     V = policy.n_cells
+    order = None
+    if cells is not None and tuple(cells.shape) != (M, S):
+        raise ValueError(f"cells must have shape ({M}, {S}) like cats, got {tuple(cells.shape)}")
+    if policy.neuro.plan_gate == "in_grid":
+        cats, order = gate_in_grid(policy, feats, cats, q)
+        if cells is not None:
+            cells = cells.gather(1, order)
     n = (cats >= 0).sum(1)
     pi_task = pi_net.clone()
     value = pi_net.new_zeros(M)
@@ -303,8 +342,6 @@ def plan_steps(policy: NeuroPolicy, planner: SearchPlanner | NominalPlanner, fea
     beliefs = torch.full((M, S, V), float("nan"), dtype=pi_net.dtype)
     informative = torch.zeros(M)
     realized = None if cells is None else pi_net.new_zeros(M, dtype=torch.float64)
-    if cells is not None and tuple(cells.shape) != (M, S):
-        raise ValueError(f"cells must have shape ({M}, {S}) like cats, got {tuple(cells.shape)}")
     if planner.single_target and bool((n > 1).any()):
         raise ValueError(f"planner variant {planner.variant!r} plans for one target, but a step "
                          f"has {int(n.max())} remaining")
@@ -339,7 +376,10 @@ def plan_steps(policy: NeuroPolicy, planner: SearchPlanner | NominalPlanner, fea
                 realized[idx] = torch.where(good, cost, torch.zeros_like(cost))
         if plan.beliefs is not None:
             beliefs[idx, :nv] = plan.beliefs.detach().to(beliefs.dtype)
-    return TaskPlan(pi_task, value, ok, beliefs, informative, realized)
+    if order is not None:  # back to the slots' own order
+        beliefs = torch.empty_like(beliefs).scatter_(1, order[..., None].expand(-1, -1, V),
+                                                     beliefs)
+    return TaskPlan(pi_task, value, ok, beliefs, informative, realized, n > 0)
 
 
 def mixture(pi_net: Tensor, pi_task: Tensor, task_weight: float, planned: Tensor) -> Tensor:

@@ -64,6 +64,7 @@ class NeuroActing:
             tp: TaskPlan = plan_steps(pol, self.planner, h_new[idx], cats[idx], blocked[idx],
                                       pi_net[idx], q)
             pi_task[idx], value[idx], ok[idx] = tp.pi_task, tp.value, tp.ok
+            planned[idx] = tp.gated  # with plan_gate="in_grid": only where a target entered
             informative[idx] = tp.informative
             beliefs[idx] = tp.beliefs.float()
         probs = mixture(pi_net, pi_task, nc.task_weight, planned)

@@ -296,3 +296,43 @@ def test_outside_in_game_must_be_a_bool_and_is_a_config_key():
     assert (nc.E, nc.cell, nc.success_radius, nc.outside_in_game) == (5, 3, 0, False)
     with pytest.raises(ValueError, match="plan_cell"):
         NavigationConfig(agent="neuro", plan_E=5, plan_cell=5)
+
+
+def test_the_in_grid_gate_plans_only_for_targets_whose_set_excludes_the_outside_cell():
+    """U-MON, two targets per step, q between the two targets' outside-cell scores: with
+    ``plan_gate="in_grid"`` the target whose set holds the outside vertex leaves the game, and
+    the step's plan is the plan for the other target alone (its slot moved first, its belief
+    back in its own slot); with q above both the step is not planned (π_task = π_net); the
+    default ``"always"`` plans for both."""
+    pol, feats, cats, blocked, pi_net, _ = tiny_instance(2, M=1, seed=9)
+    with torch.no_grad():
+        G = pol.cell_scores(pol.target_features(feats, cats))
+    out = G[:, -1]  # (2,): the two targets of the one step
+    keep = int(out.argmax())  # the target whose outside score is the larger
+    q = float(out.mean())
+    assert float(out.min()) < q < float(out.max())
+    cfg = dict(picnn_hidden=4, temperature=0.1)
+    pol.neuro = NeuroConfig(**cfg, plan_gate="in_grid")
+    planner = make_planner(pol.neuro, pol.picnn, "umon", smooth=True)
+    with torch.no_grad():
+        tp = plan_steps(pol, planner, feats, cats, blocked, pi_net, q)
+        pol.neuro = NeuroConfig(**cfg)
+        alone = cats.clone()
+        alone[0] = torch.tensor([int(cats[0, keep]), -1])
+        ref = plan_steps(pol, planner, feats, alone, blocked, pi_net, q)
+        both = plan_steps(pol, planner, feats, cats, blocked, pi_net, q)
+    assert bool(tp.gated.all()) and bool(tp.ok.all())
+    assert torch.allclose(tp.pi_task, ref.pi_task) and torch.allclose(tp.value, ref.value)
+    assert torch.allclose(tp.beliefs[0, keep], ref.beliefs[0, 0], equal_nan=True)
+    assert bool(torch.isnan(tp.beliefs[0, 1 - keep]).all())
+    assert not torch.allclose(both.value, tp.value)  # two targets in the game: another value
+    pol.neuro = NeuroConfig(**cfg, plan_gate="in_grid")
+    with torch.no_grad():
+        none = plan_steps(pol, planner, feats, cats, blocked, pi_net, float(out.max()) + 1e-3)
+    assert not bool(none.gated.any()) and not bool(none.ok.any())
+    assert torch.equal(none.pi_task, pi_net)
+    with pytest.raises(ValueError, match="plan_gate"):
+        NeuroConfig(plan_gate="sometimes")
+    from tbro_domains.navigation.domain import NavigationConfig
+
+    assert NavigationConfig(agent="neuro", plan_gate="in_grid").neuro().plan_gate == "in_grid"

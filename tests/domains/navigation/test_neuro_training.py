@@ -260,3 +260,19 @@ def test_belief_heatmap_shows_the_distribution():
     assert (belief_heatmap(np.full(10, np.nan), 3, 48) == 160).all()  # not planned: grey
     with pytest.raises(ValueError, match="belief must have shape"):
         belief_heatmap(np.zeros(9), 3, 48)
+
+
+def test_the_in_grid_gate_trains_with_the_ratio_one_at_the_update_start():
+    """With ``plan_gate="in_grid"`` the update re-decides the gate with the acting parameters
+    at its first minibatch, so the recomputed log-probabilities equal the stored ones; it
+    plans on no more steps than the ungated agent of the same seed."""
+    fracs = {}
+    for gate in ("always", "in_grid"):
+        tr = trainer("umon", NeuroConfig(picnn_hidden=8, alpha=ALPHA, plan_gate=gate), total=3)
+        rows = tr.train()
+        tr.close()
+        assert all(row["logp_gap"] < 1e-6 for row in rows)
+        fracs[gate] = [row["planned_frac"] for row in rows]
+    assert fracs["always"][0] == 1.0  # q = +inf before the first calibration: whole simplex
+    assert fracs["in_grid"][0] == 0.0  # ... which holds the outside cell: nothing planned
+    assert all(g <= a for g, a in zip(fracs["in_grid"], fracs["always"], strict=True))
