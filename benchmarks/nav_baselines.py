@@ -76,6 +76,8 @@ NEURO_NAMES = {
     "neuro_realized": "NeuRO (realized task loss)",
     "nominal_planner_realized": "NeuRO, nominal planner",
     "eto_env_only": "NeuRO, ETO sets",
+    "neuro_realized_gated": "NeuRO (realized, planner gated on the sets)",
+    "nominal_planner_realized_gated": "NeuRO, nominal planner, gated",
 }
 SPLITS = ("test", "test_family")
 

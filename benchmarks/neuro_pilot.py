@@ -24,6 +24,8 @@ network, PPO defaults):
 - ``neuro_realized_gated`` / ``nominal_planner_realized_gated``: ``neuro_realized`` and its
   nominal-planner ablation with ``plan_gate="in_grid"``: a target enters the game only where
   its calibrated set excludes the outside cell (elsewhere the network's policy acts);
+- ``neuro_realized_detached``: ``neuro_realized`` with ``detach_features`` (the PICNN's losses
+  do not reach the shared GRU);
 - ``neuro_realized`` (weighted 0.8 / 0.2) and ``neuro_realized_gvm``: the decision-focused task
   objective (``NeuroConfig.task_objective="realized"``: the plans' realized search cost at the
   true target cells, through the LP) instead of the potential stream's surrogate, which has zero
@@ -99,6 +101,11 @@ ARMS: dict[str, tuple[str, dict[str, Any] | None]] = {
     # (NeuroConfig.plan_gate="in_grid"); and its nominal-planner ablation
     "neuro_realized_gated": ("neuro", {"task_objective": "realized", "aggregator": "weighted",
                                        "plan_gate": "in_grid"}),
+    # neuro_realized with the PICNN's gradients stopped at the GRU state (detach_features):
+    # the prediction and task losses train the PICNN only, the shared trunk learns from PPO
+    # and the value heads as the baseline's does
+    "neuro_realized_detached": ("neuro", {"task_objective": "realized", "aggregator": "weighted",
+                                          "detach_features": True}),
     "nominal_planner_realized_gated": ("neuro", {"task_objective": "realized",
                                                  "aggregator": "weighted",
                                                  "ablation": "nominal_planner",
