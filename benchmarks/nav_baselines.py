@@ -78,6 +78,7 @@ NEURO_NAMES = {
     "eto_env_only": "NeuRO, ETO sets",
     "neuro_realized_gated": "NeuRO (realized, planner gated on the sets)",
     "nominal_planner_realized_gated": "NeuRO, nominal planner, gated",
+    "neuro_realized_clip": "NeuRO (realized, per-module gradient clip)",
 }
 SPLITS = ("test", "test_family")
 

@@ -25,7 +25,8 @@ network, PPO defaults):
   nominal-planner ablation with ``plan_gate="in_grid"``: a target enters the game only where
   its calibrated set excludes the outside cell (elsewhere the network's policy acts);
 - ``neuro_realized_detached``: ``neuro_realized`` with ``detach_features`` (the PICNN's losses
-  do not reach the shared GRU);
+  do not reach the shared GRU); ``neuro_realized_clip``: with ``grad_clip="per_module"`` (the
+  network's gradient and NeuRO's own clipped each, not together);
 - ``neuro_realized`` (weighted 0.8 / 0.2) and ``neuro_realized_gvm``: the decision-focused task
   objective (``NeuroConfig.task_objective="realized"``: the plans' realized search cost at the
   true target cells, through the LP) instead of the potential stream's surrogate, which has zero
@@ -106,6 +107,10 @@ ARMS: dict[str, tuple[str, dict[str, Any] | None]] = {
     # and the value heads as the baseline's does
     "neuro_realized_detached": ("neuro", {"task_objective": "realized", "aggregator": "weighted",
                                           "detach_features": True}),
+    # neuro_realized with the network's and NeuRO's own gradients clipped each
+    # (NeuroConfig.grad_clip="per_module"): the sets' losses no longer shrink the PPO step
+    "neuro_realized_clip": ("neuro", {"task_objective": "realized", "aggregator": "weighted",
+                                      "grad_clip": "per_module"}),
     "nominal_planner_realized_gated": ("neuro", {"task_objective": "realized",
                                                  "aggregator": "weighted",
                                                  "ablation": "nominal_planner",

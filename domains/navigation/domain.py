@@ -50,7 +50,7 @@ EVAL_ONLY = ("seeds", "eval_splits", "eval_episodes", "eval_deterministic", "ren
 #: baselines' existing run folders still resume)
 NEURO_KEYS = ("task_weight", "alpha", "plan_E", "plan_cell", "plan_tau", "plan_every",
               "plan_temperature", "plan_outside", "planner", "aggregator", "act_planner",
-              "ablation", "task_objective", "plan_gate")
+              "ablation", "task_objective", "plan_gate", "grad_clip")
 
 
 @dataclass(frozen=True)
@@ -154,6 +154,9 @@ class NavigationConfig:
     """NeuRO only: every remaining target enters the planner's game, or only those whose
     calibrated set excludes the outside cell (the sets locate them in the planning grid;
     NeuroConfig.plan_gate)."""
+    grad_clip: Literal["global", "per_module"] = "global"
+    """NeuRO only: clip the update's whole gradient norm at max_grad_norm, or the network's and
+    NeuRO's own (PICNN, task value head) each (NeuroConfig.grad_clip)."""
 
     def __post_init__(self) -> None:
         if self.agent not in AGENTS and self.agent != NEURO_AGENT:
@@ -271,6 +274,7 @@ class NavigationConfig:
             ablation=self.ablation,
             task_objective=self.task_objective,
             plan_gate=self.plan_gate,
+            grad_clip=self.grad_clip,
         )
 
     def training_meta(self, seed: int) -> dict[str, Any]:

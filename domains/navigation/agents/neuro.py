@@ -46,6 +46,8 @@ ABLATIONS = ("none", "nominal_planner", "eto")
 TASK_OBJECTIVES = ("potential", "realized")
 #: which targets enter the planner's game (``NeuroConfig.plan_gate``)
 PLAN_GATES = ("always", "in_grid")
+#: how the PPO update clips the gradient norm (``NeuroConfig.grad_clip``)
+GRAD_CLIPS = ("global", "per_module")
 
 
 @dataclass(frozen=True)
@@ -99,7 +101,12 @@ class NeuroConfig:
     counterfactual (the target inside the grid, where it is in most steps not), and the game
     with the outside cell gives every plan the same value; the gate lets the planner act only
     where its sets locate the target, and ``π_net`` act elsewhere (a step with no target in
-    the game is not planned).
+    the game is not planned). ``grad_clip``: ``"global"`` (the default) clips the norm of the
+    whole gradient at ``PPOConfig.max_grad_norm``; ``"per_module"`` clips the baseline
+    network's parameters and NeuRO's own (the PICNN and the task value head) each at that
+    norm, so large gradients of the sets' losses do not shrink the network's PPO step (in the
+    pilot, NeuRO's mean total norm per update was 0.6-3.2 against the clip 0.5, scaling every
+    step by 0.16-0.8, while the baseline's stayed below 0.5 for its first 75k frames).
     """
 
     task_weight: float = 0.2
@@ -128,6 +135,7 @@ class NeuroConfig:
     outside_in_game: bool = False
     task_objective: str = "potential"
     plan_gate: str = "always"
+    grad_clip: str = "global"
 
     def __post_init__(self) -> None:
         tw = self.task_weight
@@ -164,6 +172,9 @@ class NeuroConfig:
         if self.task_objective not in TASK_OBJECTIVES:
             raise ValueError(f"NeuroConfig.task_objective must be one of {list(TASK_OBJECTIVES)}, "
                              f"got {self.task_objective!r}")
+        if self.grad_clip not in GRAD_CLIPS:
+            raise ValueError(f"NeuroConfig.grad_clip must be one of {list(GRAD_CLIPS)}, got "
+                             f"{self.grad_clip!r}")
         if self.plan_gate not in PLAN_GATES:
             raise ValueError(f"NeuroConfig.plan_gate must be one of {list(PLAN_GATES)}, got "
                              f"{self.plan_gate!r}")
@@ -203,6 +214,11 @@ class NeuroPolicy(NavPolicy):
         nn.init.zeros_(self.task_critic.bias)
         #: the calibrated threshold the agent acts with (+inf: no calibration data yet)
         self.register_buffer("q", torch.tensor(float("inf")))
+
+    def neuro_parameters(self) -> list[nn.Parameter]:
+        """NeuRO's own parameters (the PICNN and the task value head); the others are the
+        baseline network's."""
+        return list(self.picnn.parameters()) + list(self.task_critic.parameters())
 
     def target_features(self, feats: Tensor, cats: Tensor) -> Tensor:
         """``x_i = (one-hot(cats_i), h)``: feats (M, H), cats (M, n) -> (M·n, x_dim)."""

@@ -116,6 +116,22 @@ def true_cells(infos: dict[str, Any], cats: Tensor, E: int, cell: int) -> Tensor
     return torch.as_tensor(np.where(match.any(-1), out, -1))
 
 
+def clip_gradients(policy: NeuroPolicy, params: list[torch.nn.Parameter], max_norm: float,
+                   mode: str) -> tuple[Tensor, Tensor | None]:
+    """Clip the gradients of ``params`` in place (``NeuroConfig.grad_clip``): ``"global"`` the
+    norm of all of them at ``max_norm``; ``"per_module"`` the baseline network's and NeuRO's
+    own (:meth:`NeuroPolicy.neuro_parameters`) each at ``max_norm``. Returns the pre-clip norms
+    ``(network or all, NeuRO's own or None)``."""
+    if mode == "global":
+        return torch.nn.utils.clip_grad_norm_(params, max_norm), None
+    if mode != "per_module":
+        raise ValueError(f"mode must be 'global' or 'per_module', got {mode!r}")
+    own = {id(p) for p in policy.neuro_parameters()}
+    net = torch.nn.utils.clip_grad_norm_([p for p in params if id(p) not in own], max_norm)
+    sets = torch.nn.utils.clip_grad_norm_([p for p in params if id(p) in own], max_norm)
+    return net, sets
+
+
 class NeuroTrainer(PPOTrainer):
     """Collects with the NeuRO mixture and applies PPO with GVM over the two surrogates."""
 
@@ -373,7 +389,10 @@ class NeuroTrainer(PPOTrainer):
                     self._aggregate(l_env, l_task, shared, params)
                     logs["picnn_env_grad"], logs["picnn_task_grad"] = self.last_picnn_grad
                     weights = self.last_weights
-                gn = torch.nn.utils.clip_grad_norm_(params, cfg.max_grad_norm)
+                gn, gs = clip_gradients(self.policy, params, cfg.max_grad_norm,
+                                        self.nc.grad_clip)
+                if gs is not None:
+                    sums["grad_norm_neuro"] = sums.get("grad_norm_neuro", 0.0) + float(gs)
                 self.optimizer.step()
                 logs["loss"] = (l_env + l_task + shared).detach()
                 logs["gvm_env_weight"] = weights[0].detach().float()

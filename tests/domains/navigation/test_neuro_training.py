@@ -276,3 +276,50 @@ def test_the_in_grid_gate_trains_with_the_ratio_one_at_the_update_start():
     assert fracs["always"][0] == 1.0  # q = +inf before the first calibration: whole simplex
     assert fracs["in_grid"][0] == 0.0  # ... which holds the outside cell: nothing planned
     assert all(g <= a for g, a in zip(fracs["in_grid"], fracs["always"], strict=True))
+
+
+def test_per_module_clipping_bounds_the_network_and_neuro_gradients_each():
+    """``clip_gradients``: "global" scales every gradient by one factor to a total norm of at
+    most the bound; "per_module" bounds the baseline network's and NeuRO's own (PICNN, task
+    head) norms each, so a large PICNN gradient leaves the network's gradient as it was."""
+    from tbro_domains.navigation.agents.neuro_trainer import clip_gradients
+
+    env = factory("smon")()
+    torch.manual_seed(0)
+    pol = NeuroPolicy(env.observation_space, 4, SMALL, NeuroConfig(picnn_hidden=8))
+    params = list(pol.parameters())
+    own = {id(p) for p in pol.neuro_parameters()}
+    assert own and len(own) < len(params)
+
+    def fill() -> None:  # the network's gradient of norm 0.3, NeuRO's of norm 3
+        net = [p for p in params if id(p) not in own]
+        mine = [p for p in params if id(p) in own]
+        for group, norm in ((net, 0.3), (mine, 3.0)):
+            total = sum(p.numel() for p in group)
+            for p in group:
+                p.grad = torch.full_like(p, norm / total ** 0.5)
+
+    def norm(ids_in: bool) -> float:
+        return float(sum((p.grad ** 2).sum() for p in params
+                         if (id(p) in own) == ids_in) ** 0.5)
+
+    fill()
+    gn, gs = clip_gradients(pol, params, 0.5, "global")
+    assert gs is None and float(gn) == pytest.approx((0.3 ** 2 + 9) ** 0.5, rel=1e-5)
+    scale = 0.5 / float(gn)
+    assert norm(False) == pytest.approx(0.3 * scale, rel=1e-4)  # the network's step shrinks
+    assert norm(True) == pytest.approx(3.0 * scale, rel=1e-4)
+    fill()
+    gn, gs = clip_gradients(pol, params, 0.5, "per_module")
+    assert float(gn) == pytest.approx(0.3, rel=1e-5) and float(gs) == pytest.approx(3.0, rel=1e-5)
+    assert norm(False) == pytest.approx(0.3, rel=1e-4)  # below the bound: untouched
+    assert norm(True) == pytest.approx(0.5, rel=1e-4)
+    with pytest.raises(ValueError, match="mode"):
+        clip_gradients(pol, params, 0.5, "layerwise")
+    with pytest.raises(ValueError, match="grad_clip"):
+        NeuroConfig(grad_clip="layerwise")
+    tr = trainer("smon", NeuroConfig(picnn_hidden=8, alpha=ALPHA, grad_clip="per_module"),
+                 total=2)
+    rows = tr.train()
+    tr.close()
+    assert all(np.isfinite(r["grad_norm_neuro"]) and r["grad_norm_neuro"] > 0 for r in rows)
