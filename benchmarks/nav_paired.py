@@ -71,9 +71,9 @@ def csv_rows(path: Path) -> list[dict[str, str]]:
         return list(csv.DictReader(f))
 
 
-def evaluate_cell(agent: str, task: str, seed: int, milestone: int, row: dict[str, str],
-                  run_root: Path, plan_every: int) -> list[dict[str, Any]]:
-    """Per-episode rows of one cell's milestone policy, evaluated as nav_baselines does."""
+def load_cell(agent: str, task: str, seed: int, milestone: int, row: dict[str, str],
+              run_root: Path, plan_every: int) -> tuple[Any, str, dict[str, Any]]:
+    """(policy, env-side agent, env args) of a cell's milestone policy, rebuilt as trained."""
     base, neuro = resolve(agent, plan_every)
     env_args = dict(m=int(row["m"]), k=int(row["k"]), max_steps=int(row["max_steps"]),
                     crop_size=CROP_SIZE,
@@ -86,6 +86,13 @@ def evaluate_cell(agent: str, task: str, seed: int, milestone: int, row: dict[st
     kw = {} if neuro is None else {"neuro": neuro}  # baseline-only checkouts lack the keyword
     policy = build_policy(base, make_train, PolicyConfig(hidden=HIDDEN), seed, **kw)
     policy.load_state_dict(torch.load(path, map_location="cpu", weights_only=True))
+    return policy, base, env_args
+
+
+def evaluate_cell(agent: str, task: str, seed: int, milestone: int, row: dict[str, str],
+                  run_root: Path, plan_every: int) -> list[dict[str, Any]]:
+    """Per-episode rows of one cell's milestone policy, evaluated as nav_baselines does."""
+    policy, base, env_args = load_cell(agent, task, seed, milestone, row, run_root, plan_every)
     factories = {s: make_env_factory(base, task, split=s, **env_args) for s in SPLITS}
     episodes = int(row["eval_episodes"])
     eps, _ = evaluate_splits(policy, factories, episodes, seed=1000 + seed)

@@ -46,41 +46,22 @@ import torch  # noqa: E402
 
 from tbro.io import atomic_write_csv, atomic_write_text  # noqa: E402
 from tbro.provenance import provenance  # noqa: E402
-from tbro_domains.navigation.agents import PolicyConfig  # noqa: E402
 from tbro_domains.navigation.agents.neuro import NeuroPolicy  # noqa: E402
 from tbro_domains.navigation.agents.neuro_acting import (  # noqa: E402
     evaluate_neuro,
     recalibrated_threshold,
 )
 from tbro_domains.navigation.agents.ppo import evaluate_policy  # noqa: E402
-from tbro_domains.navigation.train import build_policy, make_env_factory  # noqa: E402
+from tbro_domains.navigation.train import make_env_factory  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from nav_paired import CROP_SIZE, HIDDEN, N_TRAIN_LAYOUTS, bootstrap_ci, csv_rows, resolve  # noqa: E402,I001
+from nav_paired import bootstrap_ci, csv_rows, load_cell  # noqa: E402,I001
 
 RESULTS = Path(__file__).resolve().parent / "results"
 SPLITS = ("test", "test_family")
 METRICS = ("success", "spl", "progress", "ppl")
 EPISODE_KEYS = ("agent", "seed", "config", "value", "split", "env", "episode", "q", *METRICS,
                 "pairs", "covered", "pred_errors")
-
-
-def load_cell(agent: str, task: str, seed: int, milestone: int, row: dict[str, str],
-              run_root: Path, plan_every: int) -> tuple[Any, str, dict[str, Any]]:
-    """(policy, env-side agent, env args) of a cell's milestone policy, rebuilt as trained."""
-    base, neuro = resolve(agent, plan_every)
-    env_args = dict(m=int(row["m"]), k=int(row["k"]), max_steps=int(row["max_steps"]),
-                    crop_size=CROP_SIZE,
-                    env_kwargs={"size": int(row["size"]), "n_train_layouts": N_TRAIN_LAYOUTS,
-                                "layout_family": row["layout_family"]})
-    path = run_root / f"{agent}_{task}_seed{seed}" / f"policy_{milestone}.pt"
-    if not path.exists():
-        raise SystemExit(f"{path} is missing (train the cell to milestone {milestone} first)")
-    make_train = make_env_factory(base, task, split="train", **env_args)
-    kw = {} if neuro is None else {"neuro": neuro}
-    policy = build_policy(base, make_train, PolicyConfig(hidden=HIDDEN), seed, **kw)
-    policy.load_state_dict(torch.load(path, map_location="cpu", weights_only=True))
-    return policy, base, env_args
 
 
 def configurations(m: int, alphas: list[float], variants: list[str], ms: list[int],
