@@ -45,6 +45,10 @@ DEFAULT_TABLES = {
 }
 #: table labels that are not a set kind themselves: label -> the rows' ``set``
 SET_OF = {"picnn64": "picnn"}
+#: tables the protocol no longer requires, and the table that replaced each: the old PICNN
+#: default (hidden 16, ε 0.05) gave way to the width and ε chosen on validation; its finished
+#: α stay in the overview and the statement, the α it never reached are not owed
+SUPERSEDED = {"picnn": "picnn64"}
 METHOD_ORDER = ("oracle", "nominal", "eto", "eto_online", "e2e", "e2e_online")
 STYLE = {
     "oracle": dict(color="k", marker="*", ls="--"),
@@ -132,16 +136,25 @@ def overview(tables: dict[str, Path]) -> pd.DataFrame:
     return table.sort_values(["set", "alpha", "_o"]).drop(columns="_o").reset_index(drop=True)
 
 
-def protocol(tables: dict[str, Path],
-             required: dict[float, int] | None = None) -> pd.DataFrame:
+def protocol(tables: dict[str, Path], required: dict[float, int] | None = None,
+             superseded: dict[str, str] | None = None) -> pd.DataFrame:
     """Per (set, α) of the protocol: the seeds it requires, the seeds with every method of
-    ``METHOD_ORDER`` finished, and what is missing (``method: seeds``) — what to run next."""
+    ``METHOD_ORDER`` finished, and what is missing (``method: seeds``) — what to run next.
+
+    A table in ``superseded`` (default ``SUPERSEDED``) whose replacement is among ``tables``
+    owes nothing at an α where it has no rows (``required`` 0, ``missing`` names the
+    replacement); where it has rows, it is held to the protocol like any other."""
     required = dict(PROTOCOL_SEEDS if required is None else required)
+    superseded = dict(SUPERSEDED if superseded is None else superseded)
     out = []
     for kind, csv in tables.items():
         rows = load_set(kind, csv)
         for alpha, n in sorted(required.items()):
             g = rows[(rows["alpha"] - alpha).abs() < 1e-12]
+            if g.empty and superseded.get(kind) in tables:
+                out.append({"set": kind, "alpha": alpha, "required": 0, "complete": 0,
+                            "missing": f"superseded by {superseded[kind]}"})
+                continue
             done = {m: set(int(x) for x in g.loc[g["method"] == m, "seed"]) for m in METHOD_ORDER}
             complete = set.intersection(*done.values())
             want = sorted(set(range(n)).union(*done.values()))  # + seeds begun beyond n
@@ -256,6 +269,8 @@ def protocol_markdown(table: pd.DataFrame) -> str:
              "| set | α | required | complete | missing |", "|---|---|---|---|---|"]
     for r in table.itertuples():
         mark = "" if r.complete >= r.required else " (short)"
+        if r.required == 0:
+            mark = " (not owed)"
         lines.append(f"| {r.set} | {r.alpha:g} | {r.required} | {r.complete}{mark} | "
                      f"{r.missing or '—'} |")
     return "\n".join(lines) + "\n"

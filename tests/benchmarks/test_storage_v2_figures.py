@@ -19,6 +19,7 @@ from storage_v2_figures import (  # noqa: E402
     overview,
     parse_tables,
     protocol,
+    protocol_markdown,
     statement,
     statement_markdown,
 )
@@ -131,6 +132,26 @@ def test_protocol_lists_what_is_missing(tmp_path: Path) -> None:
     ok = protocol({"box_add": csv}, {0.1: 3}).iloc[0]
     assert ok["complete"] == 3 and ok["missing"] == ""
     assert _seed_list([0, 1, 2, 5, 7, 8]) == "0-2, 5, 7-8"
+
+
+def test_superseded_table_owes_only_the_alphas_it_began(tmp_path: Path) -> None:
+    old, new = tmp_path / "old.csv", tmp_path / "new.csv"
+    rows("picnn").to_csv(old, index=False)  # α 0.1 and 0.2, seeds 0-2, four methods
+    rows("picnn").to_csv(new, index=False)
+    tables = {"picnn": old, "picnn64": new}
+    got = protocol(tables, {0.05: 5, 0.1: 3}).set_index(["set", "alpha"])
+    # no rows at 0.05: nothing owed, the replacement named; at 0.1 it is held to the protocol
+    assert got.loc[("picnn", 0.05), "required"] == 0
+    assert got.loc[("picnn", 0.05), "missing"] == "superseded by picnn64"
+    assert got.loc[("picnn", 0.1), "required"] == 3
+    assert got.loc[("picnn", 0.1), "missing"].startswith("eto_online: 0-2")
+    # the replacement itself owes every α
+    assert got.loc[("picnn64", 0.05), "required"] == 5
+    # without its replacement among the tables, the old table owes everything again
+    alone = protocol({"picnn": old}, {0.05: 5}).iloc[0]
+    assert alone["required"] == 5 and alone["missing"].startswith("oracle: 0-4")
+    md = protocol_markdown(got.reset_index())
+    assert "| picnn | 0.05 | 0 | 0 (not owed) | superseded by picnn64 |" in md
 
 
 def _paired_csv(path: Path, method: str, baseline: str, rows_: list[tuple[float, float, int]]
