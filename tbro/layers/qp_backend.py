@@ -541,12 +541,7 @@ class QPBackend(LayerBackend):
             a_eq, a_in = (sp.csc_matrix(a[:nz]), b[:nz]), (sp.csc_matrix(a[nz:]), b[nz:])
             ps.setup(sp.triu(p, format="csc"), q, *(a_eq if nz else (None, None)),
                      *((a_in[0], None, a_in[1]) if a_in[1].size else (None, None, None)))
-            status = ps.solve()
-            r = ps.result
-            z = np.concatenate([np.asarray(r.y).ravel(), np.asarray(r.z_u).ravel()])
-            s = np.concatenate([np.zeros(nz), np.asarray(r.s_u).ravel()])
-            ok = status == piqp.PIQP_SOLVED
-            return np.asarray(r.x).ravel().copy(), z, s, "Solved" if ok else str(status)
+            return _piqp_result(ps, ps.solve(), nz)
         except BaseException as exc:  # noqa: BLE001 - a panic in a solver is a member failure
             if isinstance(exc, (KeyboardInterrupt, SystemExit)):
                 raise
@@ -563,12 +558,7 @@ class QPBackend(LayerBackend):
             a_in = ((np.asfortranarray(a[nz:]), None, b[nz:]) if b.size > nz
                     else (None, None, None))
             ps.setup(p, q, *a_eq, *a_in)
-            status = ps.solve()
-            r = ps.result
-            z = np.concatenate([np.asarray(r.y).ravel(), np.asarray(r.z_u).ravel()])
-            s = np.concatenate([np.zeros(nz), np.asarray(r.s_u).ravel()])
-            ok = status == piqp.PIQP_SOLVED
-            return np.asarray(r.x).ravel().copy(), z, s, "Solved" if ok else str(status)
+            return _piqp_result(ps, ps.solve(), nz)
         except BaseException as exc:  # noqa: BLE001 - a panic in a solver is a member failure
             if isinstance(exc, (KeyboardInterrupt, SystemExit)):
                 raise
@@ -584,3 +574,14 @@ class QPBackend(LayerBackend):
             value = value + self.canon.sense * 0.5 * self.smoothing * (torch.nan_to_num(x) ** 2).sum(1)
         value = torch.where(ok, value, torch.full_like(value, float("nan")))
         return BackendOutput(self.canon.recover(x), value, ok, list(self.last_reasons))
+
+
+def _piqp_result(ps: Any, status: Any, nz: int
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, str]:
+    """``(x, z, s, status)`` of a PIQP solve in the form ``A x + s = b``: the equality rows'
+    duals ``y`` then the inequalities' ``z_u``, zero slacks on the equalities then ``s_u``."""
+    r = ps.result
+    z = np.concatenate([np.asarray(r.y).ravel(), np.asarray(r.z_u).ravel()])
+    s = np.concatenate([np.zeros(nz), np.asarray(r.s_u).ravel()])
+    ok = status == piqp.PIQP_SOLVED
+    return np.asarray(r.x).ravel().copy(), z, s, "Solved" if ok else str(status)
