@@ -90,32 +90,8 @@ def test_smoothed_lp_gradients_equal_finite_differences():
 
 
 @pytest.mark.parametrize("case", ["unconstrained", "equality_only", "matrix_variable_maximize"])
-def test_edge_shapes_agree_with_the_qp_backend(case):
-    x, a = cp.Variable(3), cp.Parameter(3)
-    if case == "unconstrained":
-        prob, params, var, vals = cp.Problem(cp.Minimize(cp.sum_squares(x - a))), [a], [x], [
-            np.array([1.0, 2.0, 3.0])]
-    elif case == "equality_only":
-        prob = cp.Problem(cp.Minimize(cp.sum_squares(x - a)), [cp.sum(x) == 1])
-        params, var, vals = [a], [x], [np.array([1.0, 2.0, 3.0])]
-    else:
-        X, A, s = cp.Variable((2, 3)), cp.Parameter((2, 3)), cp.Parameter()
-        prob = cp.Problem(cp.Maximize(cp.sum(cp.multiply(A, X)) - s * cp.sum(X)
-                                      - cp.sum_squares(X)), [X <= 1])
-        params, var, vals = [A, s], [X], [np.arange(6.0).reshape(2, 3), np.array(0.3)]
-    outs = []
-    for backend in ("dense", "qp"):
-        layer = RobustLayer(prob, params, var, backend=backend)
-        ts = [torch.tensor(v)[None].requires_grad_(True) for v in vals]
-        o = layer(*ts)
-        assert o.ok.all(), layer.last_failures
-        outs.append((o, torch.autograd.grad(o.value.sum() + sum(s_.sum() for s_ in o.solution),
-                                            ts)))
-    (o, g), (r, gr) = outs
-    assert torch.allclose(o.value, r.value, atol=1e-7)
-    assert torch.allclose(o.solution[0], r.solution[0], atol=1e-7)
-    for a_, b_ in zip(g, gr, strict=True):
-        assert torch.allclose(a_, b_, atol=1e-7)
+def test_edge_shapes_agree_with_the_qp_backend(case, assert_edge_shape_agrees):
+    assert_edge_shape_agrees(case, "dense", "qp")
 
 
 def test_failed_members_are_nan_with_a_reason_and_the_others_unchanged():

@@ -136,34 +136,10 @@ def test_degenerate_lp_backward_does_not_crash_and_matches_a_one_sided_derivativ
 
 
 @pytest.mark.parametrize("case", ["unconstrained", "equality_only", "matrix_variable_maximize"])
-def test_edge_shapes_agree_with_the_reference(case):
+def test_edge_shapes_agree_with_the_reference(case, assert_edge_shape_agrees):
     """No constraints / only equalities / a 2-D variable (Fortran order), a scalar parameter and
     a Maximize objective: values, solutions and gradients equal the cvxpylayers reference."""
-    x, a = cp.Variable(3), cp.Parameter(3)
-    if case == "unconstrained":
-        prob, params, var, vals = cp.Problem(cp.Minimize(cp.sum_squares(x - a))), [a], [x], [
-            np.array([1.0, 2.0, 3.0])]
-    elif case == "equality_only":
-        prob = cp.Problem(cp.Minimize(cp.sum_squares(x - a)), [cp.sum(x) == 1])
-        params, var, vals = [a], [x], [np.array([1.0, 2.0, 3.0])]
-    else:
-        X, A, s = cp.Variable((2, 3)), cp.Parameter((2, 3)), cp.Parameter()
-        prob = cp.Problem(cp.Maximize(cp.sum(cp.multiply(A, X)) - s * cp.sum(X)
-                                      - cp.sum_squares(X)), [X <= 1])
-        params, var, vals = [A, s], [X], [np.arange(6.0).reshape(2, 3), np.array(0.3)]
-    outs = []
-    for backend in ("qp", "cvxpylayers"):
-        layer = RobustLayer(prob, params, var, backend=backend)
-        ts = [torch.tensor(v)[None].requires_grad_(True) for v in vals]
-        o = layer(*ts)
-        assert o.ok.all(), layer.last_failures
-        g = torch.autograd.grad(o.value.sum() + sum(s_.sum() for s_ in o.solution), ts)
-        outs.append((o, g))
-    (o, g), (r, gr) = outs
-    assert torch.allclose(o.value, r.value, atol=1e-7)
-    assert torch.allclose(o.solution[0], r.solution[0], atol=1e-7)
-    for a_, b_ in zip(g, gr, strict=True):
-        assert torch.allclose(a_, b_, atol=1e-7)
+    assert_edge_shape_agrees(case, "qp", "cvxpylayers")
 
 
 def test_lps_go_to_highs_and_agree_with_piqp_and_clarabel():
