@@ -78,7 +78,8 @@ def test_mixture_is_a_distribution(n_slots):
                                   torch.ones(3, n_slots, dtype=torch.float64), atol=1e-8)
 
 
-def test_log_probability_gradient_reaches_the_picnn_and_matches_finite_differences():
+def test_log_probability_gradient_reaches_the_picnn_and_matches_finite_differences(
+        fd_check_largest):
     # seed 5: nature's worst cell is cut off by the set, so its boundary (the PICNN) binds; where
     # the worst vertex is inside the set (seed 3), the gradient is zero, and rightly so
     pol, feats, cats, blocked, pi_net, q = tiny_instance(1, M=2, seed=5)
@@ -97,27 +98,9 @@ def test_log_probability_gradient_reaches_the_picnn_and_matches_finite_differenc
     assert sum(float(g.abs().sum()) for g in grads.values() if g is not None) > 1e-6
     # the base network gets none (the features are fixed inputs here)
     assert all(p.grad is None for n, p in pol.named_parameters() if not n.startswith("picnn"))
-    h = 1e-5
-    checked = 0
     # the three parameter tensors with the largest derivatives (the planner's gradient path
     # runs through the lift's rows; some tensors only shape non-binding rows here)
-    top = sorted((n for n, g in grads.items() if g is not None),
-                 key=lambda n: -float(grads[n].abs().max()))[:3]
-    for name in top:
-        p = dict(pol.picnn.named_parameters())[name]
-        g = grads[name].reshape(-1)
-        for j in torch.argsort(g.abs(), descending=True)[:2].tolist():
-            with torch.no_grad():
-                flat = p.view(-1)
-                old = float(flat[j])
-                flat[j] = old + h
-                up = float(objective())
-                flat[j] = old - h
-                down = float(objective())
-                flat[j] = old
-            fd = (up - down) / (2 * h)
-            assert fd == pytest.approx(float(g[j]), rel=1e-3, abs=1e-6), (name, j)
-            checked += abs(fd) > 1e-6
+    checked = fd_check_largest(pol.picnn, objective, grads)
     assert checked >= 3  # non-trivial derivatives were compared
     assert max(float(g.abs().max()) for g in grads.values() if g is not None) > 0.1
 

@@ -68,7 +68,8 @@ def test_the_robust_value_bounds_the_realized_cost_when_the_sets_cover_the_truth
     assert float((tp.value - tp.realized).max()) > 1e-3  # a real gap: the sets are not points
 
 
-def test_realized_objective_gradient_reaches_the_picnn_and_matches_finite_differences():
+def test_realized_objective_gradient_reaches_the_picnn_and_matches_finite_differences(
+        fd_check_largest):
     pol, feats, cats, blocked, pi_net, q = tiny_instance(1, M=2, seed=5)
     planner = make_planner(pol.neuro, pol.picnn, "smon", smooth=True)
     cells = torch.tensor([[2], [6]])
@@ -80,23 +81,7 @@ def test_realized_objective_gradient_reaches_the_picnn_and_matches_finite_differ
     objective().backward()
     grads = {n: p.grad for n, p in pol.picnn.named_parameters() if p.grad is not None}
     assert sum(float(g.abs().sum()) for g in grads.values()) > 1e-6
-    h, checked = 1e-5, 0
-    top = sorted(grads, key=lambda n: -float(grads[n].abs().max()))[:3]
-    for name in top:
-        p = dict(pol.picnn.named_parameters())[name]
-        g = grads[name].reshape(-1)
-        for j in torch.argsort(g.abs(), descending=True)[:2].tolist():
-            with torch.no_grad():
-                flat = p.view(-1)
-                old = float(flat[j])
-                flat[j] = old + h
-                up = float(objective())
-                flat[j] = old - h
-                down = float(objective())
-                flat[j] = old
-            fd = (up - down) / (2 * h)
-            assert fd == pytest.approx(float(g[j]), rel=1e-3, abs=1e-6), (name, j)
-            checked += abs(fd) > 1e-6
+    checked = fd_check_largest(pol.picnn, objective, grads)
     assert checked >= 3
     # ETO computes the same cost without a graph
     tp = plan_steps(pol, planner, feats, cats, blocked, pi_net, q, task_gradient=False,
