@@ -181,6 +181,19 @@ def _cuts(rng: np.random.Generator, lo: int, hi: int, n_rooms: int, min_room: in
     return cuts
 
 
+
+def _adjacent_rooms(ncols: int, nrows: int) -> list[tuple[tuple[int, int], tuple[int, int]]]:
+    """Every pair of horizontally or vertically adjacent rooms of an ``ncols`` × ``nrows`` room
+    grid, rooms as ``(column, row)``, in row-major order (right neighbour first)."""
+    edges: list[tuple[tuple[int, int], tuple[int, int]]] = []
+    for r in range(nrows):
+        for c in range(ncols):
+            if c + 1 < ncols:
+                edges.append(((c, r), (c + 1, r)))
+            if r + 1 < nrows:
+                edges.append(((c, r), (c, r + 1)))
+    return edges
+
 def _generate_rooms(rng: np.random.Generator, size: int) -> np.ndarray:
     """Jittered grid of rooms with full-length walls; doors on a random spanning tree."""
     walls = np.zeros((size, size), dtype=bool)
@@ -198,13 +211,7 @@ def _generate_rooms(rng: np.random.Generator, size: int) -> np.ndarray:
     xb = [0, *xcuts, size - 1]  # room (c, r) interior: x in (xb[c], xb[c+1]), y in (yb[r], yb[r+1])
     yb = [0, *ycuts, size - 1]
     # Candidate doors between horizontally / vertically adjacent rooms.
-    edges: list[tuple[tuple[int, int], tuple[int, int]]] = []
-    for r in range(nrows):
-        for c in range(ncols):
-            if c + 1 < ncols:
-                edges.append(((c, r), (c + 1, r)))
-            if r + 1 < nrows:
-                edges.append(((c, r), (c, r + 1)))
+    edges = _adjacent_rooms(ncols, nrows)
     order = rng.permutation(len(edges))
     parent = {(c, r): (c, r) for r in range(nrows) for c in range(ncols)}
 
@@ -337,13 +344,7 @@ def _generate_house(rng: np.random.Generator, size: int) -> np.ndarray:
 
     parent = {(c, r): (c, r) for r in range(nrows) for c in range(ncols)}
 
-    edges: list[tuple[tuple[int, int], tuple[int, int]]] = []
-    for r in range(nrows):
-        for c in range(ncols):
-            if c + 1 < ncols:
-                edges.append(((c, r), (c + 1, r)))
-            if r + 1 < nrows:
-                edges.append(((c, r), (c, r + 1)))
+    edges = _adjacent_rooms(ncols, nrows)
 
     def segment(a: tuple[int, int], b: tuple[int, int]) -> tuple[slice, slice]:
         (c, r), (c2, _) = a, b
