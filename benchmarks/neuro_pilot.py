@@ -27,6 +27,9 @@ network, PPO defaults):
 - ``neuro_realized_detached``: ``neuro_realized`` with ``detach_features`` (the PICNN's losses
   do not reach the shared GRU); ``neuro_realized_clip``: with ``grad_clip="per_module"`` (the
   network's gradient and NeuRO's own clipped each, not together);
+- ``oracleegomap_aux`` / ``oracleegomap_aux_sepclip``: the baseline with auxiliary heads, its
+  gradient clipped as one vector or PPO's and the auxiliary losses' parts each
+  (``PPOConfig.aux_clip="separate"``);
 - ``neuro_realized`` (weighted 0.8 / 0.2) and ``neuro_realized_gvm``: the decision-focused task
   objective (``NeuroConfig.task_objective="realized"``: the plans' realized search cost at the
   true target cells, through the LP) instead of the potential stream's surrogate, which has zero
@@ -116,6 +119,12 @@ ARMS: dict[str, tuple[str, dict[str, Any] | None]] = {
                                                  "ablation": "nominal_planner",
                                                  "plan_gate": "in_grid"}),
 }
+#: the auxiliary-head baseline and its separately clipped variant (``nav_clip_scale.py``: with
+#: one clip the auxiliary losses shrink the policy's step)
+ARMS["oracleegomap_aux"] = ("oracleegomap_aux", None)
+ARMS["oracleegomap_aux_sepclip"] = ("oracleegomap_aux", None)
+#: arm -> PPOConfig overrides (entered in the arm's config hash; other arms' hashes unchanged)
+PPO_OVERRIDES: dict[str, dict[str, Any]] = {"oracleegomap_aux_sepclip": {"aux_clip": "separate"}}
 SPLITS = ("test", "test_family")
 NEURO_LOG = ("coverage", "calib_q", "picnn_task_grad", "picnn_env_grad", "sets_informative",
              "task_realized")
@@ -135,10 +144,12 @@ def run_cell(arm: str, seed: int, args: argparse.Namespace) -> tuple[dict, list[
                     env_kwargs={"size": args.size, "n_train_layouts": args.n_train_layouts,
                                 "layout_family": args.layout_family})
     make_train = make_env_factory(agent, args.task, split="train", **env_args)
-    ppo = PPOConfig(lr=args.lr, linear_decay=False)
+    ppo = PPOConfig(lr=args.lr, linear_decay=False, **PPO_OVERRIDES.get(arm, {}))
     neuro = (None if overrides is None
              else NeuroConfig(plan_every=args.plan_every, **overrides))
     cfg = {**setting(args), "arm": arm, "neuro": overrides}
+    if arm in PPO_OVERRIDES:
+        cfg["ppo"] = PPO_OVERRIDES[arm]
     run_dir = args.out.with_name(args.out.stem + "_run") / f"{arm}_seed{seed}"
     t0 = time.perf_counter()
     policy, curve = train_seed(agent, make_train, PolicyConfig(), ppo, args.frames, seed,

@@ -94,6 +94,10 @@ class NavigationConfig:
     update_threads: int = 1
     """Torch threads of the PPO update (2 uses both cores of an idle 2-core machine;
     collection always runs on one thread, where more only contend)."""
+    aux_clip: Literal["joint", "separate"] = "joint"
+    """oracleegomap_aux: clip the gradient of PPO + auxiliary losses as one vector, or each
+    part on its own so the auxiliary losses do not shrink the policy's step
+    (PPOConfig.aux_clip)."""
     max_steps: int = 250
     """Step limit of an episode."""
     crop_size: int = 15
@@ -187,6 +191,9 @@ class NavigationConfig:
             v = getattr(self, key)
             if not isinstance(v, int) or isinstance(v, bool) or v < 1:
                 raise ValueError(f"config key '{key}' must be a positive int, got {v!r}")
+        if self.aux_clip not in ("joint", "separate"):
+            raise ValueError(
+                f"config key 'aux_clip' must be 'joint' or 'separate', got {self.aux_clip!r}")
         if self.num_envs % self.num_minibatches:
             raise ValueError(
                 f"config key 'num_minibatches' ({self.num_minibatches}) must "
@@ -247,6 +254,7 @@ class NavigationConfig:
             linear_decay=self.lr_decay,
             chunk_updates=self.checkpoint_every,
             update_threads=self.update_threads,
+            aux_clip=self.aux_clip,
         )
 
     def policy(self) -> PolicyConfig:
@@ -281,6 +289,8 @@ class NavigationConfig:
         """The keys a checkpoint must agree on to be resumed (the NeuRO keys for NeuRO only)."""
         skip = EVAL_ONLY if self.agent == NEURO_AGENT else EVAL_ONLY + NEURO_KEYS
         d = {k: v for k, v in asdict(self).items() if k not in skip}
+        if d.get("aux_clip") == "joint":  # the default, from before the key: old runs resume
+            del d["aux_clip"]
         d["seed"] = int(seed)
         return d
 

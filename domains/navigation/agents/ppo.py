@@ -44,8 +44,13 @@ class PPOConfig:
     0.5, Adam lr 2.5e-4 (eps 1e-5), max grad norm 0.5, normalised advantages, unclipped value
     loss (``value_clip=None``), aux coefficients 0.25 each (Marza et al.), chunks of 10 updates.
     ``linear_decay`` decays the lr and the policy clip linearly to 0 (the clip floored at
-    1e-3); the value clip never decays. ``update_threads`` is torch's thread count during the
-    update only (collection keeps the caller's, one thread in the trainers).
+    1e-3); the value clip never decays. ``aux_clip`` (agents with auxiliary heads only):
+    ``"joint"`` clips the gradient of PPO + auxiliary losses as one vector (the default, what
+    every table used), ``"separate"`` clips the PPO part and the auxiliary part at
+    ``max_grad_norm`` each and adds them, so the auxiliary losses no longer shrink the policy
+    gradient's step (``benchmarks/nav_clip_scale.py`` measures how much they did).
+    ``update_threads`` is torch's thread count during the update only (collection keeps the
+    caller's, one thread in the trainers).
 
     The first baselines used 8 envs x 128 steps and 4 epochs x 2 minibatches: the same 1,024
     frames and 8 gradient steps per update, but twice the forward/backward passes per frame
@@ -78,6 +83,7 @@ class PPOConfig:
     aux_distance_coef: float = 0.25
     chunk_updates: int = 10
     update_threads: int = 1
+    aux_clip: str = "joint"
 
     def __post_init__(self) -> None:
         positive_ints = (
@@ -101,6 +107,9 @@ class PPOConfig:
             v = getattr(self, key)
             if not (np.isfinite(v) and v > 0):
                 raise ValueError(f"PPOConfig.{key} must be finite and > 0, got {v!r}")
+        if self.aux_clip not in ("joint", "separate"):
+            raise ValueError(
+                f"PPOConfig.aux_clip must be 'joint' or 'separate', got {self.aux_clip!r}")
         vc = self.value_clip
         if vc is not None and (isinstance(vc, bool) or not (np.isfinite(vc) and vc > 0)):
             raise ValueError(f"PPOConfig.value_clip must be None or finite and > 0, got {vc!r}")
@@ -383,11 +392,14 @@ class PPOTrainer:
         aux = self.aux_losses(pol.aux_logits(feats), mb)
         for k, v in aux.items():
             out[k] = v
-        total = total + (
-            cfg.aux_seen_coef * aux.get("aux_seen", 0.0)
-            + cfg.aux_direction_coef * aux.get("aux_direction", 0.0)
-            + cfg.aux_distance_coef * aux.get("aux_distance", 0.0)
-        )
+        if aux:
+            out["ppo_loss"] = total
+            out["aux_loss"] = (
+                cfg.aux_seen_coef * aux.get("aux_seen", 0.0)
+                + cfg.aux_direction_coef * aux.get("aux_direction", 0.0)
+                + cfg.aux_distance_coef * aux.get("aux_distance", 0.0)
+            )
+            total = total + out["aux_loss"]
         out["loss"] = total
         return out
 
@@ -448,12 +460,34 @@ class PPOTrainer:
             for mb in self.storage.minibatches(cfg.num_minibatches, self.generator):
                 out = self.losses(mb, clip, adv_mean, adv_std)
                 self.optimizer.zero_grad(set_to_none=True)
-                out["loss"].backward()
-                gn = torch.nn.utils.clip_grad_norm_(self.policy.parameters(), cfg.max_grad_norm)
+                if cfg.aux_clip == "separate" and "aux_loss" in out:
+                    gn, gn_aux = self._separately_clipped(out["ppo_loss"], out["aux_loss"])
+                    sums["grad_norm_aux"] = sums.get("grad_norm_aux", 0.0) + float(gn_aux)
+                else:
+                    out["loss"].backward()
+                    gn = torch.nn.utils.clip_grad_norm_(self.policy.parameters(),
+                                                        cfg.max_grad_norm)
                 self.optimizer.step()
                 for k, v in out.items():
                     sums[k] = sums.get(k, 0.0) + float(v.detach())
                 sums["grad_norm"] = sums.get("grad_norm", 0.0) + float(gn)
+
+    def _separately_clipped(self, ppo_loss: Tensor, aux_loss: Tensor) -> tuple[Tensor, Tensor]:
+        """Leave in ``.grad`` the PPO loss's gradient clipped at ``max_grad_norm`` plus the
+        auxiliary loss's, clipped on its own; returns both pre-clip norms."""
+        params = [p for p in self.policy.parameters() if p.requires_grad]
+        max_norm = self.cfg.max_grad_norm
+        ppo_loss.backward(retain_graph=True)
+        gn = torch.nn.utils.clip_grad_norm_(params, max_norm)
+        ppo_grads = [None if p.grad is None else p.grad.clone() for p in params]
+        for p in params:
+            p.grad = None
+        aux_loss.backward()
+        gn_aux = torch.nn.utils.clip_grad_norm_(params, max_norm)
+        for p, g in zip(params, ppo_grads, strict=True):
+            if g is not None:
+                p.grad = g if p.grad is None else p.grad + g
+        return gn, gn_aux
 
     # ----------------------------------------------------------------- train
     def train_update(self) -> dict[str, float]:

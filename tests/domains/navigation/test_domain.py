@@ -57,11 +57,21 @@ def test_registered_under_its_name_with_both_presets() -> None:
         ("eval_splits", "test,holdout"),
         ("lr", 2.0),
         ("seeds", "1,1"),
+        ("aux_clip", "both"),
     ],
 )
 def test_bad_config_value_names_the_key(key: str, value: object) -> None:
     with pytest.raises(ValueError, match=key):
         NavigationDomain.from_preset("quick", {key: value})
+
+
+def test_aux_clip_reaches_ppo_and_only_a_non_default_enters_the_resume_meta() -> None:
+    sep = NavigationDomain.from_preset("quick", {"agent": "oracleegomap_aux",
+                                                 "aux_clip": "separate"}).config
+    assert sep.ppo().aux_clip == "separate" and sep.training_meta(0)["aux_clip"] == "separate"
+    joint = NavigationDomain.from_preset("quick", {"agent": "oracleegomap_aux"}).config
+    assert joint.ppo().aux_clip == "joint"
+    assert "aux_clip" not in joint.training_meta(0)  # run folders from before the key resume
 
 
 def test_unknown_config_key_is_an_error_naming_it() -> None:

@@ -346,7 +346,56 @@ def test_aux_heads_get_gradients_only_in_aux_agent() -> None:
         tr.close()
 
 
+def test_separate_aux_clip_adds_the_two_gradients_each_clipped() -> None:
+    max_norm = 0.05  # small enough that both parts are clipped
+    cfg = PPOConfig(num_envs=2, rollout_len=8, num_minibatches=1, max_grad_norm=max_norm,
+                    aux_clip="separate")
+    pol = make_policy("oracleegomap_aux")
+    tr = PPOTrainer(toy, pol, cfg, seed=0, total_updates=1)
+    tr._begin_chunk(0)
+    tr.collect()
+    mb = next(tr.storage.minibatches(1))
+    params = [p for p in pol.parameters() if p.requires_grad]
+
+    def clipped(loss: torch.Tensor) -> list[torch.Tensor]:
+        gs = torch.autograd.grad(loss, params, allow_unused=True, retain_graph=True)
+        gs = [torch.zeros_like(p) if g is None else g for p, g in zip(params, gs, strict=True)]
+        norm = torch.sqrt(sum((g**2).sum() for g in gs))
+        assert float(norm) > max_norm  # the clip is active on this part
+        return [g * (max_norm / (norm + 1e-6)) for g in gs]
+
+    out = tr.losses(mb, 0.2, 0.0, 1.0)
+    assert torch.allclose(out["loss"], out["ppo_loss"] + out["aux_loss"])
+    expected = [a + b for a, b in zip(clipped(out["ppo_loss"]), clipped(out["aux_loss"]),
+                                      strict=True)]
+    out = tr.losses(mb, 0.2, 0.0, 1.0)
+    pol.zero_grad(set_to_none=True)
+    gn, gn_aux = tr._separately_clipped(out["ppo_loss"], out["aux_loss"])
+    assert float(gn) > max_norm and float(gn_aux) > max_norm
+    for p, e in zip(params, expected, strict=True):
+        got = torch.zeros_like(p) if p.grad is None else p.grad
+        assert torch.allclose(got, e, atol=1e-7)
+    # the actor gets only the (clipped) PPO part: its norm is at most the clip
+    assert float(pol.actor.weight.grad.norm()) <= max_norm + 1e-6
+    tr.close()
+
+
+def test_aux_clip_changes_nothing_for_agents_without_aux_heads() -> None:
+    finals = []
+    for mode in ("joint", "separate"):
+        pol = make_policy("oracleegomap")
+        cfg = PPOConfig(num_envs=2, rollout_len=8, num_minibatches=1, aux_clip=mode)
+        tr = PPOTrainer(toy, pol, cfg, seed=0, total_updates=2)
+        rows = [tr.train_update() for _ in range(2)]
+        assert "grad_norm_aux" not in rows[-1]
+        finals.append(torch.cat([p.detach().flatten() for p in pol.parameters()]))
+        tr.close()
+    assert torch.equal(finals[0], finals[1])
+
+
 def test_bad_config_errors_name_the_key() -> None:
+    with pytest.raises(ValueError, match="aux_clip"):
+        PPOConfig(aux_clip="both")
     with pytest.raises(ValueError, match="num_minibatches"):
         PPOConfig(num_envs=8, num_minibatches=3)
     with pytest.raises(ValueError, match="rollout_len"):
