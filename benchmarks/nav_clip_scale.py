@@ -64,9 +64,13 @@ def collect(run: Path, max_norm: float) -> pd.DataFrame:
         raise SystemExit(f"no learning_curve.csv under {run}: not a folder")
     rows = []
     for cell in sorted(p for p in run.iterdir() if (p / "learning_curve.csv").exists()):
-        agent, task, seed = cell.name.rsplit("_", 2)
+        # nav_baselines.py: <agent>_<task>_seed<S>; neuro_pilot.py: <arm>_seed<S>
+        label, _, seed = cell.name.rpartition("_seed")
+        agent, _, task = label.rpartition("_")
+        if task not in ("smon", "umon"):
+            agent, task = label, ""
         for w in cell_windows(pd.read_csv(cell / "learning_curve.csv"), max_norm):
-            rows.append({"agent": agent, "task": task, "seed": int(seed.removeprefix("seed")), **w})
+            rows.append({"agent": agent, "task": task, "seed": int(seed), **w})
     if not rows:
         raise SystemExit(f"no learning_curve.csv under {run}")
     return pd.DataFrame(rows)

@@ -57,5 +57,13 @@ def test_main_writes_per_seed_rows_and_the_mean_over_seeds(tmp_path: Path):
     assert sorted(rows["seed"]) == [0, 1] and set(rows["agent"]) == {"oracleegomap_aux"}
     md = out.with_suffix(".md").read_text()
     assert "| smon | oracleegomap_aux | (0M, 0.1M] | 2 | 0.750 | 0.62 | 0.000 |" in md
+    # a pilot's folders are <arm>_seed<S>, without a task
+    d = tmp_path / "pilot" / "oracleegomap_aux_sepclip_seed2"
+    d.mkdir(parents=True)
+    pd.DataFrame({"frames": [50_000], "grad_norm": [2.0]}).to_csv(d / "learning_curve.csv",
+                                                                  index=False)
+    assert main(["--run", str(tmp_path / "pilot"), "--out", str(out)]) == 0
+    row = pd.read_csv(out.with_suffix(".csv")).iloc[0]
+    assert (row["agent"], row["seed"], row["scale"]) == ("oracleegomap_aux_sepclip", 2, 0.25)
     with pytest.raises(SystemExit, match="no learning_curve"):
         main(["--run", str(tmp_path / "out_empty_dir_missing"), "--out", str(out)])
