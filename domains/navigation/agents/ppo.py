@@ -479,7 +479,7 @@ class PPOTrainer:
         max_norm = self.cfg.max_grad_norm
         ppo_loss.backward(retain_graph=True)
         gn = torch.nn.utils.clip_grad_norm_(params, max_norm)
-        ppo_grads = [None if p.grad is None else p.grad.clone() for p in params]
+        ppo_grads = [p.grad for p in params]  # kept aside: the next backward makes new tensors
         for p in params:
             p.grad = None
         aux_loss.backward()
