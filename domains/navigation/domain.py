@@ -191,9 +191,6 @@ class NavigationConfig:
             v = getattr(self, key)
             if not isinstance(v, int) or isinstance(v, bool) or v < 1:
                 raise ValueError(f"config key '{key}' must be a positive int, got {v!r}")
-        if self.aux_clip not in ("joint", "separate"):
-            raise ValueError(
-                f"config key 'aux_clip' must be 'joint' or 'separate', got {self.aux_clip!r}")
         if self.num_envs % self.num_minibatches:
             raise ValueError(
                 f"config key 'num_minibatches' ({self.num_minibatches}) must "
@@ -215,6 +212,10 @@ class NavigationConfig:
             raise ValueError(
                 f"config key 'seeds' must be non-empty and distinct, got {self.seeds!r}"
             )
+        try:  # the PPO keys are checked by PPOConfig itself, as the NeuRO keys by self.neuro()
+            self.ppo()
+        except ValueError as exc:
+            raise ValueError(f"config (PPO): {exc}") from exc
         bad = [s for s in self.eval_splits if s not in EVAL_SPLITS]
         if bad or not self.eval_splits:
             raise ValueError(
