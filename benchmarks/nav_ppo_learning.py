@@ -26,6 +26,7 @@ from __future__ import annotations
 import argparse
 import csv
 import time
+from collections.abc import Callable, Iterable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -111,12 +112,15 @@ def run_cell(setup: str, seed: int, args: argparse.Namespace) -> tuple[dict, lis
     return row, rows
 
 
-def curve_points(curves: list[dict[str, str]], setup: str, edges: np.ndarray) -> np.ndarray:
-    """Per seed, the episode-weighted training Success in each frame bin; (seeds, bins)."""
-    seeds = sorted({int(r["seed"]) for r in curves if r["setup"] == setup})
+def curve_points(curves: list[dict[str, str]], name: str, edges: np.ndarray,
+                 key: str = "setup") -> np.ndarray:
+    """Per seed, the episode-weighted training Success in each frame bin of the cells whose
+    ``key`` column is ``name``; (seeds, bins)."""
+    mine = [r for r in curves if r[key] == name]
+    seeds = sorted({int(r["seed"]) for r in mine})
     out = np.full((len(seeds), len(edges) - 1), np.nan)
     for i, s in enumerate(seeds):
-        rs = [r for r in curves if r["setup"] == setup and int(r["seed"]) == s]
+        rs = [r for r in mine if int(r["seed"]) == s]
         f = np.array([float(r["frames"]) for r in rs])
         n = np.array([float(r["episodes"]) for r in rs])
         v = np.array([float(r["ep_success"]) if r["ep_success"] not in ("", "nan") else 0.0
@@ -127,6 +131,74 @@ def curve_points(curves: list[dict[str, str]], setup: str, edges: np.ndarray) ->
             if w.sum() > 0:
                 out[i, j] = float((v[b == j] * w).sum() / w.sum())
     return out
+
+
+def plot_curves(curves: list[dict[str, str]], names: Iterable[str], key: str, frames: int,
+                bins: int, title: str, path: Path, band: bool = False) -> None:
+    """Training-episode Success against frames, mean over seeds per name (``band``: the
+    min-max over seeds shaded); written atomically to ``path``."""
+    from tbro.report import pyplot, save_figure
+
+    plt = pyplot()
+    edges = np.linspace(0, frames, bins + 1)
+    mid = 0.5 * (edges[1:] + edges[:-1])
+    fig, ax = plt.subplots(figsize=(6, 3.5))
+    for name in names:
+        pts = curve_points(curves, name, edges, key)
+        if not len(pts):
+            continue
+        ax.plot(mid, np.nanmean(pts, axis=0), marker="o", ms=3, label=f"{name} ({len(pts)} seeds)")
+        if band:
+            ax.fill_between(mid, np.nanmin(pts, axis=0), np.nanmax(pts, axis=0), alpha=0.2)
+    ax.set_xlabel("frames")
+    ax.set_ylabel("training-episode Success")
+    ax.set_title(title)
+    ax.legend()
+    fig.tight_layout()
+    save_figure(fig, path)
+
+
+def add_setting_args(p: argparse.ArgumentParser, *, frames: int, eval_episodes: int,
+                     out: Path) -> None:
+    """The options of the setting every cell trains on, shared by the pilot scripts."""
+    p.add_argument("--seeds", default="0")
+    p.add_argument("--task", default="smon")
+    p.add_argument("--m", type=int, default=1)
+    p.add_argument("--k", type=int, default=8)
+    p.add_argument("--frames", type=int, default=frames)
+    p.add_argument("--size", type=int, default=11)
+    p.add_argument("--n-train-layouts", type=int, default=20)
+    p.add_argument("--layout-family", default="house")
+    p.add_argument("--max-steps", type=int, default=200)
+    p.add_argument("--lr", type=float, default=1e-3)
+    p.add_argument("--eval-episodes", type=int, default=eval_episodes)
+    p.add_argument("--out", type=Path, default=out)
+    p.add_argument("--table-only", action="store_true")
+
+
+def run_cells(out: Path, key: str, names: Sequence[str], seeds: Sequence[int],
+              run_cell: Callable[[str, int], tuple[dict, list[dict]]],
+              describe: Callable[[dict], str], report: Callable[[], str]) -> None:
+    """Train and evaluate every (name, seed) cell not yet in ``out``, seed by seed; append its
+    row to ``out`` and its learning curve to ``<out stem>_curves.csv`` (both atomically) and
+    rewrite the table after each. Refuses to add rows to a CSV holding rows of other code."""
+    curves_path = out.with_name(out.stem + "_curves.csv")
+    code = provenance()["code_hash"]
+    for seed in seeds:
+        for name in names:
+            rows = read_rows(out)
+            codes = {r["code_hash"] for r in rows}
+            if codes - {code}:
+                raise SystemExit(f"{out} holds rows of other code ({sorted(codes)}, this is "
+                                 f"{code}): use a new --out")
+            if any(r[key] == name and int(r["seed"]) == seed for r in rows):
+                print(f"skip {name} seed {seed} (done)", flush=True)
+                continue
+            row, curve = run_cell(name, seed)
+            atomic_write_csv(curves_path, read_rows(curves_path) + curve)
+            atomic_write_csv(out, read_rows(out) + [row])
+            print(f"{name} seed {seed}: {describe(row)}", flush=True)
+            atomic_write_text(out.with_suffix(".md"), report())
 
 
 def report(args: argparse.Namespace) -> str:
@@ -173,67 +245,29 @@ def report(args: argparse.Namespace) -> str:
         commits = sorted({r["commit"] for r in rows})
         text += f"\ncommit {', '.join(commits)}, code_hash {rows[0]['code_hash']}\n"
     if curves:
-        from tbro.report import pyplot, save_figure
-
-        plt = pyplot()
-        edges = np.linspace(0, args.frames, 16)
-        mid = 0.5 * (edges[1:] + edges[:-1])
-        fig, ax = plt.subplots(figsize=(6, 3.5))
-        for setup in SETUPS:
-            pts = curve_points(curves, setup, edges)
-            if not len(pts):
-                continue
-            m = np.nanmean(pts, axis=0)
-            ax.plot(mid, m, marker="o", ms=3, label=f"{setup} ({len(pts)} seeds)")
-            ax.fill_between(mid, np.nanmin(pts, axis=0), np.nanmax(pts, axis=0), alpha=0.2)
-        ax.set_xlabel("frames")
-        ax.set_ylabel("training-episode Success")
-        ax.set_title("PPO before / after the speed-up (band: min-max over seeds)")
-        ax.legend()
-        fig.tight_layout()
-        save_figure(fig, args.out.with_suffix(".png"))
+        plot_curves(curves, SETUPS, "setup", args.frames, 15,
+                    "PPO before / after the speed-up (band: min-max over seeds)",
+                    args.out.with_suffix(".png"), band=True)
     return text
 
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     p.add_argument("--setups", default=",".join(SETUPS))
-    p.add_argument("--seeds", default="0,1,2")
-    p.add_argument("--task", default="smon")
-    p.add_argument("--m", type=int, default=1)
-    p.add_argument("--k", type=int, default=8)
-    p.add_argument("--frames", type=int, default=300_000)
-    p.add_argument("--size", type=int, default=11)
-    p.add_argument("--n-train-layouts", type=int, default=20)
-    p.add_argument("--layout-family", default="house")
-    p.add_argument("--max-steps", type=int, default=200)
-    p.add_argument("--lr", type=float, default=1e-3)
+    add_setting_args(p, frames=300_000, eval_episodes=200, out=RESULTS / "nav_ppo_learning.csv")
+    p.set_defaults(seeds="0,1,2")
     p.add_argument("--constant-lr", action=argparse.BooleanOptionalAction, default=True)
-    p.add_argument("--eval-episodes", type=int, default=200)
-    p.add_argument("--out", type=Path, default=RESULTS / "nav_ppo_learning.csv")
-    p.add_argument("--table-only", action="store_true")
     args = p.parse_args()
     torch.set_num_threads(1)
-    curves_path = args.out.with_name(args.out.stem + "_curves.csv")
     if not args.table_only:
-        for seed in [int(s) for s in args.seeds.split(",")]:
-            for setup in args.setups.split(","):
-                rows = read_rows(args.out)
-                codes = {r["code_hash"] for r in rows}
-                code = provenance()["code_hash"]
-                if codes - {code}:
-                    raise SystemExit(f"{args.out} holds rows of other code ({sorted(codes)}, "
-                                     f"this is {code}): use a new --out")
-                if any(r["setup"] == setup and int(r["seed"]) == seed for r in rows):
-                    print(f"skip {setup} seed {seed} (done)", flush=True)
-                    continue
-                row, curve = run_cell(setup, seed, args)
-                atomic_write_csv(curves_path, read_rows(curves_path) + curve)
-                atomic_write_csv(args.out, rows + [row])
-                print(f"{setup} seed {seed}: train success {row['train_success']:.3f} test "
-                      f"success {row['test_success']:.3f} ({row['train_s']} s, "
-                      f"{row['median_update_fps']} frames/s)", flush=True)
-                atomic_write_text(args.out.with_suffix(".md"), report(args))
+        run_cells(
+            args.out, "setup", args.setups.split(","), [int(s) for s in args.seeds.split(",")],
+            lambda setup, seed: run_cell(setup, seed, args),
+            lambda row: (f"train success {row['train_success']:.3f} test success "
+                         f"{row['test_success']:.3f} ({row['train_s']} s, "
+                         f"{row['median_update_fps']} frames/s)"),
+            lambda: report(args),
+        )
     text = report(args)
     atomic_write_text(args.out.with_suffix(".md"), text)
     print(text)

@@ -59,14 +59,14 @@ from typing import Any
 import numpy as np
 import torch
 
-from tbro.io import atomic_write_csv, atomic_write_text
+from tbro.io import atomic_write_text
 from tbro.provenance import provenance
 from tbro_domains.navigation.agents import PolicyConfig, PPOConfig
 from tbro_domains.navigation.agents.neuro import NeuroConfig
 from tbro_domains.navigation.train import METRICS, evaluate_splits, make_env_factory, train_seed
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from nav_ppo_learning import curve_points, read_rows  # noqa: E402
+from nav_ppo_learning import add_setting_args, plot_curves, read_rows, run_cells  # noqa: E402
 
 RESULTS = Path(__file__).resolve().parent / "results"
 #: arm -> (agent, NeuroConfig overrides or None for the baseline)
@@ -229,70 +229,30 @@ def report(args: argparse.Namespace) -> str:
         text += (f"\ncommit {', '.join(sorted({r['commit'] for r in rows}))}, code_hash "
                  f"{rows[0]['code_hash']}\n")
     if curves:
-        from tbro.report import pyplot, save_figure
-
-        plt = pyplot()
-        edges = np.linspace(0, args.frames, 11)
-        mid = 0.5 * (edges[1:] + edges[:-1])
-        fig, ax = plt.subplots(figsize=(6, 3.5))
-        curves_by_arm = [dict(r, setup=r["arm"]) for r in curves]
-        for arm in ARMS:
-            pts = curve_points(curves_by_arm, arm, edges)
-            if not len(pts):
-                continue
-            ax.plot(mid, np.nanmean(pts, axis=0), marker="o", ms=3,
-                    label=f"{arm} ({len(pts)} seeds)")
-        ax.set_xlabel("frames")
-        ax.set_ylabel("training-episode Success")
-        ax.set_title("NeuRO pilot: S-MON m=1, 11x11 houses")
-        ax.legend()
-        fig.tight_layout()
-        save_figure(fig, args.out.with_suffix(".png"))
+        plot_curves(curves, ARMS, "arm", args.frames, 10,
+                    "NeuRO pilot: S-MON m=1, 11x11 houses", args.out.with_suffix(".png"))
     return text
 
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     p.add_argument("--arms", default=",".join(ARMS))
-    p.add_argument("--seeds", default="0")
-    p.add_argument("--task", default="smon")
-    p.add_argument("--m", type=int, default=1)
-    p.add_argument("--k", type=int, default=8)
-    p.add_argument("--frames", type=int, default=100_000)
-    p.add_argument("--size", type=int, default=11)
-    p.add_argument("--n-train-layouts", type=int, default=20)
-    p.add_argument("--layout-family", default="house")
-    p.add_argument("--max-steps", type=int, default=200)
-    p.add_argument("--lr", type=float, default=1e-3)
+    add_setting_args(p, frames=100_000, eval_episodes=100, out=RESULTS / "neuro_pilot.csv")
     p.add_argument("--plan-every", type=int, default=4)
-    p.add_argument("--eval-episodes", type=int, default=100)
-    p.add_argument("--out", type=Path, default=RESULTS / "neuro_pilot.csv")
-    p.add_argument("--table-only", action="store_true")
     args = p.parse_args()
     unknown = set(args.arms.split(",")) - set(ARMS)
     if unknown:
         raise SystemExit(f"--arms: unknown {sorted(unknown)}; choose from {list(ARMS)}")
     torch.set_num_threads(1)
-    curves_path = args.out.with_name(args.out.stem + "_curves.csv")
     if not args.table_only:
-        for seed in [int(s) for s in args.seeds.split(",")]:
-            for arm in args.arms.split(","):
-                rows = read_rows(args.out)
-                codes = {r["code_hash"] for r in rows}
-                code = provenance()["code_hash"]
-                if codes - {code}:
-                    raise SystemExit(f"{args.out} holds rows of other code ({sorted(codes)}, "
-                                     f"this is {code}): use a new --out")
-                if any(r["arm"] == arm and int(r["seed"]) == seed for r in rows):
-                    print(f"skip {arm} seed {seed} (done)", flush=True)
-                    continue
-                row, curve = run_cell(arm, seed, args)
-                atomic_write_csv(curves_path, read_rows(curves_path) + curve)
-                atomic_write_csv(args.out, read_rows(args.out) + [row])
-                print(f"{arm} seed {seed}: test success {row['test_success']:.3f} "
-                      f"test_family {row['test_family_success']:.3f} ({row['train_s']} s, "
-                      f"{row['median_update_fps']} frames/s)", flush=True)
-                atomic_write_text(args.out.with_suffix(".md"), report(args))
+        run_cells(
+            args.out, "arm", args.arms.split(","), [int(s) for s in args.seeds.split(",")],
+            lambda arm, seed: run_cell(arm, seed, args),
+            lambda row: (f"test success {row['test_success']:.3f} test_family "
+                         f"{row['test_family_success']:.3f} ({row['train_s']} s, "
+                         f"{row['median_update_fps']} frames/s)"),
+            lambda: report(args),
+        )
     text = report(args)
     atomic_write_text(args.out.with_suffix(".md"), text)
     print(text)
