@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -59,7 +60,10 @@ def cell_windows(curve: pd.DataFrame, max_norm: float,
     return out
 
 
-def collect(run: Path, max_norm: float) -> pd.DataFrame:
+def collect(run: Path, windows_of: Callable[[pd.DataFrame], list[dict[str, float]]]
+            ) -> pd.DataFrame:
+    """``windows_of(learning_curve)`` for every run folder under ``run``, one row per window,
+    labelled by agent, task and seed (read off the folder's name)."""
     if not run.is_dir():
         raise SystemExit(f"no learning_curve.csv under {run}: not a folder")
     rows = []
@@ -69,7 +73,7 @@ def collect(run: Path, max_norm: float) -> pd.DataFrame:
         agent, _, task = label.rpartition("_")
         if task not in ("smon", "umon"):
             agent, task = label, ""
-        for w in cell_windows(pd.read_csv(cell / "learning_curve.csv"), max_norm):
+        for w in windows_of(pd.read_csv(cell / "learning_curve.csv")):
             rows.append({"agent": agent, "task": task, "seed": int(seed), **w})
     if not rows:
         raise SystemExit(f"no learning_curve.csv under {run}")
@@ -100,7 +104,7 @@ def main(argv: list[str] | None = None) -> int:
                    help="the clip the runs trained with (PPOConfig.max_grad_norm)")
     p.add_argument("--out", type=Path, default=RESULTS / "nav_clip_scale")
     args = p.parse_args(argv)
-    per_seed = collect(args.run, args.max_grad_norm)
+    per_seed = collect(args.run, lambda curve: cell_windows(curve, args.max_grad_norm))
     md = markdown(per_seed, args.max_grad_norm)
     write_table(args.out, per_seed, md.rstrip("\n"))
     print(md)
