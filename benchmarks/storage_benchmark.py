@@ -25,6 +25,7 @@ import datetime as dt
 import json
 import sys
 from pathlib import Path
+from typing import Any
 
 import pandas as pd
 import torch
@@ -98,8 +99,19 @@ def _done(csv_path: Path) -> set[tuple[str, str, float, int]]:
     return {(r.method, r.set, float(r.alpha), int(r.seed)) for r in df.itertuples()}
 
 
+def day_draw_caption(shuffle: bool, overrides: dict[str, Any]) -> str:
+    """How the paired tables' test days were drawn, for their caption: the chronological test
+    days, or (``--shuffle``) one random draw shared by every seed, or each seed's own draw
+    (``--set shuffle_test_seed=null``)."""
+    if not shuffle:
+        return "chronological test days shared by all seeds"
+    if overrides.get("shuffle_test_seed", 0) is None:
+        return "random test days, each seed its own draw"
+    return "random test days, one draw shared by all seeds"
+
+
 def publish(run_dir: Path, csv_path: Path, cells: list[tuple[str, str, float, int]],
-            shuffle: bool) -> None:
+            shuffle: bool, days: str = "chronological test days shared by all seeds") -> None:
     """Append the run folder's rows of ``cells`` that the benchmark CSV lacks (with their wall
     time from ``timings.csv``), rewrite the summary table and the plot, the paired tables, and
     copy the per-epoch E2E histories to ``<csv stem>_histories/``."""
@@ -136,7 +148,7 @@ def publish(run_dir: Path, csv_path: Path, cells: list[tuple[str, str, float, in
                 paired = paired_differences(run_dir, rows, baseline)
                 write_table(csv_path.with_name(f"{csv_path.stem}_paired_vs_{baseline}"), paired,
                             f"Paired per-day differences of realised cost against {baseline} "
-                            "(test days x seeds, chronological test days shared by all seeds)"
+                            f"(test days x seeds, {days})"
                             "\n\n" + format_paired(paired, baseline, "$/day"))
 
 
@@ -178,7 +190,7 @@ def main(argv: list[str] | None = None) -> int:
     print(f"storage benchmark: {len(cells)} cells, {len(cells) - len(pending)} done, "
           f"{len(pending)} to run -> {csv_path}", flush=True)
     if args.publish_only:
-        publish(run_dir, csv_path, cells, args.shuffle)
+        publish(run_dir, csv_path, cells, args.shuffle, day_draw_caption(args.shuffle, overrides))
         return 0
     if args.plan:
         for c in cells:
@@ -195,7 +207,7 @@ def main(argv: list[str] | None = None) -> int:
                        threads=1)
         except tbro.IncompleteGridError as exc:  # publish what finished, then report
             failed = exc
-    publish(run_dir, csv_path, cells, args.shuffle)
+    publish(run_dir, csv_path, cells, args.shuffle, day_draw_caption(args.shuffle, overrides))
     if failed is not None:
         print(f"error: {failed}", file=sys.stderr)
         return 1

@@ -12,7 +12,7 @@ import pandas as pd
 import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "benchmarks"))
-from storage_benchmark import publish  # noqa: E402
+from storage_benchmark import day_draw_caption, publish  # noqa: E402
 
 from tbro.report import loss_file  # noqa: E402
 
@@ -50,3 +50,13 @@ def test_paired_tables_cover_every_row_of_the_csv_not_only_the_last_grid(tmp_pat
     for alpha, d in diffs.items():
         assert eto.loc[alpha, "mean_diff"] == pytest.approx(d)
         assert eto.loc[alpha, "seeds"] == 2
+
+
+@pytest.mark.parametrize(("shuffle", "overrides", "words"), [
+    (False, {}, "chronological test days shared by all seeds"),
+    (True, {}, "one draw shared by all seeds"),
+    (True, {"shuffle_test_seed": 7}, "one draw shared by all seeds"),
+    (True, {"shuffle_test_seed": None}, "each seed its own draw"),
+])
+def test_paired_caption_says_how_the_test_days_were_drawn(shuffle, overrides, words):
+    assert words in day_draw_caption(shuffle, overrides)
