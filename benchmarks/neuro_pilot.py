@@ -27,6 +27,9 @@ network, PPO defaults):
 - ``neuro_realized_detached``: ``neuro_realized`` with ``detach_features`` (the PICNN's losses
   do not reach the shared GRU); ``neuro_realized_clip``: with ``grad_clip="per_module"`` (the
   network's gradient and NeuRO's own clipped each, not together);
+- ``oracleegomap_wfp1``: the baseline with a wrong FOUND costing 1 (MultiON: 0; a correct one
+  earns 3): ``nav_found_errors.py`` found that after the first of two goals the trained
+  baselines often press FOUND again at the goal just found, which ends the episode for free;
 - ``oracleegomap_aux`` / ``oracleegomap_aux_sepclip``: the baseline with auxiliary heads, its
   gradient clipped as one vector or PPO's and the auxiliary losses' parts each
   (``PPOConfig.aux_clip="separate"``);
@@ -125,6 +128,9 @@ ARMS["oracleegomap_aux"] = ("oracleegomap_aux", None)
 ARMS["oracleegomap_aux_sepclip"] = ("oracleegomap_aux", None)
 #: arm -> PPOConfig overrides (entered in the arm's config hash; other arms' hashes unchanged)
 PPO_OVERRIDES: dict[str, dict[str, Any]] = {"oracleegomap_aux_sepclip": {"aux_clip": "separate"}}
+ARMS["oracleegomap_wfp1"] = ("oracleegomap", None)
+#: arm -> MultiON env overrides, training and evaluation (entered in the arm's config hash)
+ENV_OVERRIDES: dict[str, dict[str, Any]] = {"oracleegomap_wfp1": {"wrong_found_penalty": 1.0}}
 SPLITS = ("test", "test_family")
 NEURO_LOG = ("coverage", "calib_q", "picnn_task_grad", "picnn_env_grad", "sets_informative",
              "task_realized")
@@ -142,7 +148,8 @@ def run_cell(arm: str, seed: int, args: argparse.Namespace) -> tuple[dict, list[
     agent, overrides = ARMS[arm]
     env_args = dict(m=args.m, k=args.k, max_steps=args.max_steps, crop_size=15,
                     env_kwargs={"size": args.size, "n_train_layouts": args.n_train_layouts,
-                                "layout_family": args.layout_family})
+                                "layout_family": args.layout_family,
+                                **ENV_OVERRIDES.get(arm, {})})
     make_train = make_env_factory(agent, args.task, split="train", **env_args)
     ppo = PPOConfig(lr=args.lr, linear_decay=False, **PPO_OVERRIDES.get(arm, {}))
     neuro = (None if overrides is None
@@ -150,6 +157,8 @@ def run_cell(arm: str, seed: int, args: argparse.Namespace) -> tuple[dict, list[
     cfg = {**setting(args), "arm": arm, "neuro": overrides}
     if arm in PPO_OVERRIDES:
         cfg["ppo"] = PPO_OVERRIDES[arm]
+    if arm in ENV_OVERRIDES:
+        cfg["env"] = ENV_OVERRIDES[arm]
     run_dir = args.out.with_name(args.out.stem + "_run") / f"{arm}_seed{seed}"
     t0 = time.perf_counter()
     policy, curve = train_seed(agent, make_train, PolicyConfig(), ppo, args.frames, seed,
@@ -230,7 +239,8 @@ def report(args: argparse.Namespace) -> str:
                  f"{rows[0]['code_hash']}\n")
     if curves:
         plot_curves(curves, ARMS, "arm", args.frames, 10,
-                    "NeuRO pilot: S-MON m=1, 11x11 houses", args.out.with_suffix(".png"))
+                    f"NeuRO pilot: {args.task.replace('mon', '-MON').upper()} m={args.m}, "
+                    f"{args.size}x{args.size} {args.layout_family}s", args.out.with_suffix(".png"))
     return text
 
 
