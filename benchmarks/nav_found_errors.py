@@ -176,7 +176,8 @@ def main(argv: list[str] | None = None) -> int:
     torch.set_num_threads(1)
     rows = csv_rows(a.csv)
     run_root = a.csv.with_name(a.csv.stem + "_run")
-    code = provenance()["code_hash"]
+    prov = provenance()
+    code = prov["code_hash"]
     per_episode = []
     m = None
     for agent in a.agents.split(","):
@@ -211,7 +212,7 @@ def main(argv: list[str] | None = None) -> int:
     df = pd.DataFrame(per_episode)
     tab = table(df, m)
     md = markdown(tab, m, a.milestone, a.task)
-    md += f"\ncommit {provenance()['commit']}, code_hash {code}\n"
+    md += f"\ncommit {prov['commit']}, code_hash {code}\n"
     out = a.out or RESULTS / f"nav_found_errors_{a.task}"
     write_table(out, tab, md.rstrip("\n"))
     print(md)
