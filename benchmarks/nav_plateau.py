@@ -2,9 +2,9 @@
 (no training).
 
 Issue 11 asks for a frame budget "that reaches a plateau on the training layouts" and that it be
-stated. Per run folder of ``nav_baselines.py`` this takes the largest milestone M of
-``--milestones`` the curve has reached and the training-episode Success over the last
-``--window`` frames before M and before 3M/4 (each episode-weighted, as the baselines'
+stated. Per run folder of ``nav_baselines.py`` and milestone M of ``--milestones`` the curve
+has reached, this takes the training-episode Success over the last ``--window`` frames before
+M and before 3M/4 (each episode-weighted, as the baselines'
 "train Success (window)" column), and their difference, the *gain over the last quarter* of
 the budget. Per (task, agent, M) it reports the seeds' gains, their mean with a 95 % t-interval
 over seeds, and calls the budget a plateau when the mean gain is below ``--tol`` (a stated
@@ -51,24 +51,22 @@ def window_success(curve: pd.DataFrame, end: float, window: float) -> tuple[floa
     return float((s[m] * n[m]).sum() / n[m].sum()), int(n[m].sum())
 
 
-def last_quarter_gain(curve: pd.DataFrame, milestones: tuple[int, ...] = MILESTONES,
-                      window: float = 200_000) -> list[dict[str, float]]:
-    """One row for the largest milestone M the curve reached with M/4 >= ``window`` (none if
-    there is none): window Success before 3M/4 and before M, their difference and the later
-    window's binomial SE."""
+def quarter_gains(curve: pd.DataFrame, milestones: tuple[int, ...] = MILESTONES,
+                  window: float = 200_000) -> list[dict[str, float]]:
+    """One row per milestone M the curve reached with M/4 >= ``window`` (shorter ones would make
+    the two windows overlap): window Success before 3M/4 and before M, their difference (the
+    gain over the last quarter) and the later window's binomial SE."""
     if window <= 0:
         raise ValueError(f"window must be positive, got {window}")
     last = float(curve["frames"].max()) if len(curve) else 0.0
-    # a milestone shorter than four windows would make the two windows overlap: skipped
-    reached = [m for m in milestones if m <= last and window <= m / 4]
-    if not reached:
-        return []
-    end = float(reached[-1])
-    early, n_early = window_success(curve, 0.75 * end, window)
-    late, n_late = window_success(curve, end, window)
-    se = float(np.sqrt(late * (1 - late) / n_late)) if n_late else float("nan")
-    return [{"milestone": int(end), "success_3q": early, "success_end": late,
-             "gain": late - early, "episodes_end": n_late, "se_end": se}]
+    rows = []
+    for end in (float(m) for m in milestones if m <= last and window <= m / 4):
+        early, _ = window_success(curve, 0.75 * end, window)
+        late, n_late = window_success(curve, end, window)
+        se = float(np.sqrt(late * (1 - late) / n_late)) if n_late else float("nan")
+        rows.append({"milestone": int(end), "success_3q": early, "success_end": late,
+                     "gain": late - early, "episodes_end": n_late, "se_end": se})
+    return rows
 
 
 def summarise(per_seed: pd.DataFrame, tol: float) -> pd.DataFrame:
@@ -99,7 +97,7 @@ def markdown(summary: pd.DataFrame, tol: float, window: float) -> str:
 
     lines = [f"Training-layout plateau check (`python benchmarks/nav_plateau.py`, from the "
              f"committed learning curves): training-episode Success over the last "
-             f"{window:,.0f} frames before 3M/4 and before M (M = the largest milestone the run "
+             f"{window:,.0f} frames before 3M/4 and before M (each milestone M the runs "
              f"reached), mean over seeds; gain = the difference, per seed and mean [95 % t over "
              f"seeds]; plateau = mean gain < {tol:g}. SE = the later window's binomial standard "
              f"error (mean over seeds).", "",
@@ -127,7 +125,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.tol <= 0:
         p.error(f"--tol must be positive, got {args.tol}")
     milestones = tuple(sorted(int(float(x)) for x in args.milestones.split(",")))
-    per_seed = collect(args.run, lambda c: last_quarter_gain(c, milestones, args.window))
+    per_seed = collect(args.run, lambda c: quarter_gains(c, milestones, args.window))
     summary = summarise(per_seed, args.tol)
     md = markdown(summary, args.tol, args.window)
     write_table(args.out, summary, md.rstrip("\n"))

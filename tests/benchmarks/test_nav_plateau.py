@@ -12,7 +12,7 @@ import pytest
 from scipy import stats
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "benchmarks"))
-from nav_plateau import last_quarter_gain, main, summarise, window_success  # noqa: E402
+from nav_plateau import main, quarter_gains, summarise, window_success  # noqa: E402
 
 
 def _curve(last: int = 2_100) -> pd.DataFrame:
@@ -34,23 +34,24 @@ def test_window_success_is_episode_weighted_over_the_half_open_window():
     assert np.isnan(window_success(_curve(), end=50, window=10)[0])
 
 
-def test_gain_is_taken_at_the_largest_milestone_four_windows_long():
-    (row,) = last_quarter_gain(_curve(), milestones=(1000, 2000, 4000), window=200)
-    assert row["milestone"] == 2000                      # 4000 not reached
+def test_gains_at_every_reached_milestone_four_windows_long():
+    rows = quarter_gains(_curve(), milestones=(400, 1000, 2000, 4000), window=200)
+    # 400 is shorter than four windows, 4000 not reached
+    assert [r["milestone"] for r in rows] == [1000, 2000]
+    first, row = rows
+    assert first["gain"] == pytest.approx(0.0)             # 0.2 before 750 and before 1000
     assert row["success_3q"] == pytest.approx(0.2)       # (1300, 1500]
     assert row["success_end"] == pytest.approx(7 / 8)
     assert row["gain"] == pytest.approx(7 / 8 - 0.2)
     assert row["se_end"] == pytest.approx(np.sqrt(7 / 8 * (1 / 8) / 8))
     # a window longer than a quarter of every reached milestone: no row
-    assert last_quarter_gain(_curve(), milestones=(1000, 2000), window=600) == []
-    (row,) = last_quarter_gain(_curve(), milestones=(1000, 4000), window=250)
-    assert row["milestone"] == 1000 and row["gain"] == pytest.approx(0.0)
-    assert last_quarter_gain(_curve(last=900), milestones=(1000,), window=200) == []
+    assert quarter_gains(_curve(), milestones=(1000, 2000), window=600) == []
+    assert quarter_gains(_curve(last=900), milestones=(1000,), window=200) == []
 
 
 def test_bad_input_is_refused():
     with pytest.raises(ValueError, match="window"):
-        last_quarter_gain(_curve(), window=0)
+        quarter_gains(_curve(), window=0)
     with pytest.raises(ValueError, match="ep_success"):
         window_success(_curve().drop(columns="ep_success"), end=1000, window=100)
 
@@ -79,4 +80,5 @@ def test_main_writes_the_table(tmp_path: Path):
                  "--out", str(out)]) == 0
     md = out.with_suffix(".md").read_text()
     assert "| umon | oraclemap | 0.002M | 0,1 | 0.200 | 0.875 |" in md and "| no |" in md
-    assert len(pd.read_csv(out.with_suffix(".csv"))) == 1
+    assert "| umon | oraclemap | 0.001M | 0,1 | 0.200 | 0.200 |" in md and "| yes |" in md
+    assert len(pd.read_csv(out.with_suffix(".csv"))) == 2
