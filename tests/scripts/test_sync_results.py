@@ -1,9 +1,10 @@
 """scripts/sync_results.sh: a table's files and run folder come back from a frozen checkout and
-are staged; writes in flight, worker locks and a finished model's checkpoint do not; bad
-arguments are refused."""
+are staged; writes in flight, worker locks, a finished model's checkpoint and (with
+--skip-busy) the cells a worker is training do not; bad arguments are refused."""
 
 from __future__ import annotations
 
+import fcntl
 import shutil
 import subprocess
 from pathlib import Path
@@ -83,3 +84,32 @@ def test_refuses_a_folder_that_is_no_checkout(tmp_path: Path, repos):
     _, main = repos
     out = run(str(tmp_path / "nowhere"), "tab", "--into", str(main))
     assert out.returncode == 1 and "has no benchmarks/results" in out.stderr
+
+
+@pytest.mark.skipif(shutil.which("flock") is None, reason="needs flock(1)")
+def test_skip_busy_leaves_out_the_cells_a_live_worker_holds(repos):
+    """A training cell (its CELL.lock held, as nav_baselines.py holds it) is left out; a cell
+    whose lock file is there but free (a finished or dead worker) is copied."""
+    frozen, main = repos
+    run_dir = frozen / "benchmarks" / "results" / "tab_run"
+    write(run_dir / "cell_seed2" / "checkpoint.pt")
+    write(run_dir / "cell_seed2.lock")
+    write(run_dir / "cell_seed0.lock")  # free: cell_seed0 is copied
+    r = "benchmarks/results/"
+    with open(run_dir / "cell_seed2.lock") as fh:
+        fcntl.flock(fh, fcntl.LOCK_EX)
+        out = run(str(frozen), "tab", "--skip-busy", "--into", str(main))
+    assert out.returncode == 0, out.stderr
+    assert "left out 1 busy cell(s): tab_run/cell_seed2" in out.stdout
+    assert r + "tab_run/cell_seed0/checkpoint.pt" in staged(main)
+    assert not (main / r / "tab_run" / "cell_seed2").exists()
+    # lock released: the next sync (without or with --skip-busy) brings it
+    out = run(str(frozen), "tab", "--skip-busy", "--into", str(main))
+    assert out.returncode == 0 and "left out" not in out.stdout
+    assert r + "tab_run/cell_seed2/checkpoint.pt" in staged(main)
+
+
+def test_refuses_an_unknown_option(repos):
+    frozen, main = repos
+    out = run(str(frozen), "tab", "--into", str(main), "--bogus")
+    assert out.returncode == 2 and "usage" in out.stderr
