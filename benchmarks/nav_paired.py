@@ -17,6 +17,9 @@ Run it in the checkout whose code produced the CSV (the policies are rebuilt by 
 
     python benchmarks/nav_paired.py --a oracleegomap --b oraclemap --task smon --seeds 0 \
         [--csv benchmarks/results/nav_baselines.csv] [--milestone 2000000]
+
+Writes ``benchmarks/results/nav_paired_<b>_vs_<a>_<task>[_<milestone>].{md,json}`` (the suffix,
+e.g. ``_4m``, for milestones other than 2M), or ``--out``.
 """
 
 from __future__ import annotations
@@ -132,6 +135,20 @@ def t_interval(x: np.ndarray) -> tuple[float, float]:
     return float(x.mean() - h), float(x.mean() + h)
 
 
+def default_out(a: str, b: str, task: str, milestone: int) -> Path:
+    """``nav_paired_<b>_vs_<a>_<task>``, with ``_<milestone>`` (``_4m``, ``_500k``) unless the
+    milestone is the first table's 2M, so that pairings at other budgets sit beside it."""
+    stem = f"nav_paired_{b}_vs_{a}_{task}"
+    if milestone != 2_000_000:
+        if milestone % 1_000_000 == 0:
+            stem += f"_{milestone // 1_000_000}m"
+        elif milestone % 1_000 == 0:
+            stem += f"_{milestone // 1_000}k"
+        else:
+            stem += f"_{milestone}"
+    return RESULTS / stem
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -218,7 +235,7 @@ def main(argv: list[str] | None = None) -> int:
                      f"{r['b_better_frac']:.2f} / {r['a_better_frac']:.2f} |")
     lines += ["", f"commit {prov['commit']}, code_hash {prov['code_hash']}, "
               f"config_hash {prov['config_hash']}"]
-    out = a.out or RESULTS / f"nav_paired_{a.b}_vs_{a.a}_{a.task}"
+    out = a.out or default_out(a.a, a.b, a.task, a.milestone)
     atomic_write_text(out.with_suffix(".md"), "\n".join(lines) + "\n")
     atomic_write_text(out.with_suffix(".json"),
                       json.dumps({"rows": out_rows, **prov}, indent=1) + "\n")

@@ -66,3 +66,13 @@ def test_intervals_of_a_constant_difference_are_that_constant_and_t_needs_two_se
     assert all(np.isnan(nav_paired.t_interval(np.array([0.1]))))
     lo, hi = nav_paired.t_interval(np.array([0.1, 0.2, 0.3]))
     assert lo < 0.2 < hi
+
+
+@pytest.mark.parametrize(("milestone", "stem"), [
+    (2_000_000, "nav_paired_oraclemap_vs_oracleegomap_smon"),
+    (4_000_000, "nav_paired_oraclemap_vs_oracleegomap_smon_4m"),
+    (500_000, "nav_paired_oraclemap_vs_oracleegomap_smon_500k"),
+    (1_234_567, "nav_paired_oraclemap_vs_oracleegomap_smon_1234567")])
+def test_default_out_names_the_milestone_beside_the_2m_table(milestone, stem):
+    out = nav_paired.default_out("oracleegomap", "oraclemap", "smon", milestone)
+    assert out.name == stem and out.parent == nav_paired.RESULTS
