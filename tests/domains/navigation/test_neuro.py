@@ -99,8 +99,12 @@ def test_log_probability_gradient_reaches_the_picnn_and_matches_finite_differenc
     # the base network gets none (the features are fixed inputs here)
     assert all(p.grad is None for n, p in pol.named_parameters() if not n.startswith("picnn"))
     # the three parameter tensors with the largest derivatives (the planner's gradient path
-    # runs through the lift's rows; some tensors only shape non-binding rows here)
-    checked = fd_check_largest(pol.picnn, objective, grads)
+    # runs through the lift's rows; some tensors only shape non-binding rows here). Step 1e-4:
+    # the objective goes through the planner's solves, accurate to ~1e-10, so a central
+    # difference carries ~1e-10 / h of noise — at h = 1e-5 that is ~5e-6, above the tolerance
+    # for the 3e-3 derivative of x_path.1.bias[2] (seen with today's solver builds: -0.002848
+    # against -0.002853); at h = 1e-4 and 1e-3 the difference matches it to 1e-4 relative.
+    checked = fd_check_largest(pol.picnn, objective, grads, h=1e-4)
     assert checked >= 3  # non-trivial derivatives were compared
     assert max(float(g.abs().max()) for g in grads.values() if g is not None) > 0.1
 
