@@ -81,6 +81,7 @@ nav:
       - Power grid: domains/power_grid.md
       - Storage (PJM): domains/storage.md
       - Navigation (MultiON): domains/navigation.md
+      - Navigation baselines, the record: domains/navigation_baselines_record.md
   - Tutorial — write your own Domain: tutorial/own-domain.md
   - API reference:
       - Overview: core_api.md
