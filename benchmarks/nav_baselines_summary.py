@@ -158,10 +158,12 @@ def markdown(table1: pd.DataFrame, table2: pd.DataFrame, seeds: list[int]) -> st
     lines = [f"Where each baseline stands (`python benchmarks/nav_baselines_summary.py`, from "
              f"`nav_baselines.csv`, `nav_plateau.json` and `nav_paired_*.json`; seeds "
              f"{', '.join(map(str, seeds))}; mean ± std over seeds of the per-seed means at the "
-             "largest milestone every seed has reached; gain = training-episode Success over the "
+             "largest milestone every seed has reached; train Success = training-episode Success over "
+             "the last 100k frames before M (the CSV's `train_success_window`, "
+             "`nav_baselines.py`'s default `--plateau-window`); gain = training-episode Success over the "
              "200k frames before M minus before 3M/4, mean [95 % t over seeds]; plateau = gain "
              "< 0.03 at M and at 2M):", "",
-             "| task | agent | frames | train Success (window) | test Success | family Success "
+             "| task | agent | frames | train Success (last 100k frames) | test Success | family Success "
              "| test SPL | last-quarter gain [t over seeds] | plateau |",
              "|---|---|---|---|---|---|---|---|---|"]
     for r in table1.itertuples():
