@@ -305,9 +305,29 @@ def write_report(args: argparse.Namespace) -> None:
         plot_curves(curves, args.out.with_name(args.out.stem + "_curves.png"))
 
 
+def binned_curve(rows: list[dict[str, str]], edges: np.ndarray
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Bin centres, the episode-weighted training Success of the rows in each bin (NaN where
+    none) and whether every seed of the rows has a row in the bin."""
+    bins = len(edges) - 1
+    f = np.array([float(r["frames"]) for r in rows])
+    n = np.array([float(r["episodes"] or 0) for r in rows])
+    s = np.array([float(r["ep_success"]) if r["ep_success"] not in ("", "nan") else 0.0
+                  for r in rows])
+    b = np.clip(np.digitize(f, edges) - 1, 0, bins - 1)
+    num = np.bincount(b, s * n, bins)
+    den = np.bincount(b, n, bins)
+    seed_of = np.array([r["seed"] for r in rows])
+    reached = np.sum([np.bincount(b[seed_of == sd], minlength=bins) > 0
+                      for sd in sorted(set(seed_of))], axis=0)
+    y = np.where(den > 0, num / np.maximum(den, 1), np.nan)
+    return 0.5 * (edges[1:] + edges[:-1]), y, (den > 0) & (reached == len(set(seed_of)))
+
+
 def plot_curves(curves: list[dict[str, str]], path: Path, bins: int = 40) -> None:
     """Training-episode Success against frames, one panel per task, one line per agent
-    (episode-weighted mean over seeds in each frame bin)."""
+    (episode-weighted mean over seeds in each frame bin); solid where every seed of the agent has
+    reached the bin, dashed beyond (a mean over fewer seeds)."""
     from tbro.report import pyplot, save_figure
 
     plt = pyplot()
@@ -315,28 +335,38 @@ def plot_curves(curves: list[dict[str, str]], path: Path, bins: int = 40) -> Non
     fig, axes = plt.subplots(1, len(tasks), figsize=(5.5 * len(tasks), 3.6), squeeze=False)
     top = max(float(r["frames"]) for r in curves)
     edges = np.linspace(0, top, bins + 1)
+    partial = False
     for ax, task in zip(axes[0], tasks, strict=True):
         for agent in sorted({r["agent"] for r in curves}, key=agent_order):
             rs = [r for r in curves if r["task"] == task and r["agent"] == agent]
             if not rs:
                 continue
-            f = np.array([float(r["frames"]) for r in rs])
-            n = np.array([float(r["episodes"] or 0) for r in rs])
-            s = np.array([float(r["ep_success"]) if r["ep_success"] not in ("", "nan") else 0.0
-                          for r in rs])
-            b = np.clip(np.digitize(f, edges) - 1, 0, bins - 1)
-            num = np.bincount(b, s * n, bins)
-            den = np.bincount(b, n, bins)
-            ok = den > 0
-            seeds = len({r["seed"] for r in rs})
-            ax.plot(0.5 * (edges[1:] + edges[:-1])[ok], num[ok] / den[ok],
-                    label=f"{agent_label(agent)} ({seeds} seed{'s' * (seeds > 1)})")
+            x, y, full = binned_curve(rs, edges)
+            ok = np.isfinite(y)
+            seeds = sorted({r["seed"] for r in rs})
+            last_full = int(np.flatnonzero(full).max()) if full.any() else -1
+            line, = ax.plot(np.where(full, x, np.nan), np.where(full, y, np.nan),
+                            label=f"{agent_label(agent)} ({len(seeds)} seed"
+                                  f"{'s' * (len(seeds) > 1)})")
+            part = ok & ~full
+            if part.any():
+                keep = part.copy()
+                if last_full >= 0:
+                    keep[last_full] = True  # join the dashed part to the solid one
+                ax.plot(np.where(keep, x, np.nan), np.where(keep, y, np.nan), ls="--",
+                        color=line.get_color())
+                partial = True
         ax.set_title(task.upper().replace("MON", "-MON"))
         ax.set_xlabel("frames")
         ax.set_ylabel("training-episode Success")
         ax.set_ylim(0, 1)
         ax.legend(fontsize=8)
-    fig.tight_layout()
+    if partial:
+        fig.text(0.5, 0.01, "dashed: frames only some seeds have reached yet", ha="center",
+                 fontsize=8)
+        fig.tight_layout(rect=(0, 0.04, 1, 1))
+    else:
+        fig.tight_layout()
     save_figure(fig, path)
 
 

@@ -8,6 +8,7 @@ import csv
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -96,3 +97,25 @@ def test_a_baseline_and_a_neuro_arm_train_and_evaluate(tmp_path: Path, monkeypat
     # a second call skips the finished cells (every milestone is in the CSV)
     nav_baselines.main()
     assert len(list(csv.DictReader(open(out, newline="", encoding="utf-8")))) == 4
+
+
+def test_curve_bins_are_episode_weighted_and_know_where_every_seed_has_reached():
+    def row(seed: str, frames: int, episodes: int, success: float) -> dict[str, str]:
+        return {"seed": seed, "frames": str(frames), "episodes": str(episodes),
+                "ep_success": str(success)}
+
+    rows = [row("0", 50, 1, 1.0), row("1", 60, 3, 0.0),   # bin 0: both seeds, (1 + 0) / 4
+            row("0", 150, 2, 0.5),                          # bin 1: seed 0 only
+            row("1", 250, 0, float("nan"))]                 # bin 2: a row without episodes
+    x, y, full = nav_baselines.binned_curve(rows, np.array([0.0, 100.0, 200.0, 300.0]))
+    assert x.tolist() == [50.0, 150.0, 250.0]
+    assert y[0] == pytest.approx(0.25) and y[1] == pytest.approx(0.5) and np.isnan(y[2])
+    assert full.tolist() == [True, False, False]
+
+
+def test_the_curves_plot_is_written_when_some_seeds_have_gone_further(tmp_path: Path):
+    rows = [{"task": t, "agent": "oracleegomap", "seed": s, "frames": str(f), "episodes": "2",
+             "ep_success": "0.5"} for t in ("smon", "umon") for s, top in (("0", 400), ("1", 200))
+            for f in range(50, top, 50)]
+    nav_baselines.plot_curves(rows, tmp_path / "c.png", bins=4)
+    assert (tmp_path / "c.png").stat().st_size > 0
