@@ -67,6 +67,16 @@ def plateau_status(gains: pd.DataFrame) -> tuple[str, float, float, float]:
     return status, float(last["gain"]), float(last["gain_lo"]), float(last["gain_hi"])
 
 
+def _ordered(records: list[dict[str, Any]]) -> pd.DataFrame:
+    """The records as a frame sorted by task, then agent in LABEL's order."""
+    df = pd.DataFrame(records)
+    if df.empty:
+        return df
+    order = {a: i for i, a in enumerate(LABEL)}
+    return df.sort_values(["task", "agent"], key=lambda s: s.map(order) if s.name == "agent"
+                          else s).reset_index(drop=True)
+
+
 def standing(rows: pd.DataFrame, plateau: pd.DataFrame, seeds: list[int]) -> pd.DataFrame:
     """Table 1: one row per (task, agent) that has every seed of ``seeds`` at some milestone."""
     out = []
@@ -83,9 +93,11 @@ def standing(rows: pd.DataFrame, plateau: pd.DataFrame, seeds: list[int]) -> pd.
 
         pl = plateau[(plateau["task"] == task) & (plateau["agent"] == agent)
                      & (plateau["seeds"] == want) & (plateau["milestone"] <= ms)]
-        status, gain, lo, hi = plateau_status(pl)
-        if not pl.empty and int(pl["milestone"].max()) != ms:
+        # a status only from plateau rows that reach this milestone
+        if pl.empty or int(pl["milestone"].max()) != ms:
             status, gain, lo, hi = "—", float("nan"), float("nan"), float("nan")
+        else:
+            status, gain, lo, hi = plateau_status(pl)
         rec = {"task": task, "agent": agent, "milestone": int(ms), "seeds": want}
         for name, split, col in (("train", "test", "train_success_window"),
                                  ("test_success", "test", "success_mean"),
@@ -98,12 +110,7 @@ def standing(rows: pd.DataFrame, plateau: pd.DataFrame, seeds: list[int]) -> pd.
         rec.update(gain=gain, gain_lo=lo, gain_hi=hi, plateau=status,
                    commit=",".join(sorted(set(sel["commit"]))))
         out.append(rec)
-    df = pd.DataFrame(out)
-    if df.empty:
-        return df
-    order = {a: i for i, a in enumerate(LABEL)}
-    return df.sort_values(["task", "agent"], key=lambda s: s.map(order) if s.name == "agent"
-                          else s).reset_index(drop=True)
+    return _ordered(out)
 
 
 def paired(results: Path) -> pd.DataFrame:
@@ -131,12 +138,7 @@ def paired(results: Path) -> pd.DataFrame:
             for k in ("mean", "ci_lo", "ci_hi", "t_lo", "t_hi"):
                 rec[f"{name}_{k}"] = float(r[k])
         out.append(rec)
-    df = pd.DataFrame(out)
-    if df.empty:
-        return df
-    order = {a: i for i, a in enumerate(LABEL)}
-    return df.sort_values(["task", "agent"], key=lambda s: s.map(order) if s.name == "agent"
-                          else s).reset_index(drop=True)
+    return _ordered(out)
 
 
 def _pm(mean: float, std: float) -> str:
