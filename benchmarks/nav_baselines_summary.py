@@ -108,7 +108,8 @@ def standing(rows: pd.DataFrame, plateau: pd.DataFrame, seeds: list[int]) -> pd.
                 raise ValueError(f"{task}/{agent} at {ms}: {len(v)} {split} rows for seeds {want}")
             rec[name], rec[name + "_std"] = float(v.mean()), float(v.std())
         rec.update(gain=gain, gain_lo=lo, gain_hi=hi, plateau=status,
-                   commit=",".join(sorted(set(sel["commit"]))))
+                   **{k: ",".join(sorted(set(sel[k].astype(str))))
+                      for k in ("commit", "code_hash", "config_hash") if k in sel})
         out.append(rec)
     return _ordered(out)
 
@@ -129,7 +130,7 @@ def paired(results: Path) -> pd.DataFrame:
         data = json.loads(p.read_text(encoding="utf-8"))
         cell = {(r["split"], r["metric"]): r for r in data["rows"]}
         rec = {"task": task, "agent": b, "milestone": ms, "file": p.with_suffix(".md").name,
-               "commit": data.get("commit", "")}
+               **{k: data.get(k, "") for k in ("commit", "code_hash", "config_hash")}}
         for name, split, metric in (("test_success", "test", "success"),
                                     ("test_spl", "test", "spl"),
                                     ("family_success", "test_family", "success")):
@@ -188,9 +189,12 @@ def markdown(table1: pd.DataFrame, table2: pd.DataFrame, seeds: list[int]) -> st
             f"| {TASK[r.task]} | {LABEL[r.agent]} | {frames_label(r.milestone)} | "
             f"{r.test_success_per_seed.replace('-', '−')} | {_cis(r, 'test_success')} | "
             f"{_cis(r, 'test_spl')} | {_cis(r, 'family_success')} |")
-    commits = sorted(set(table1.get("commit", pd.Series(dtype=str)))
-                     | set(table2.get("commit", pd.Series(dtype=str))))
-    lines += ["", f"Rows from commit {', '.join(commits)}."]
+    def ids(key: str) -> str:
+        return ", ".join(sorted(set(table1.get(key, pd.Series(dtype=str)))
+                                | set(table2.get(key, pd.Series(dtype=str)))))
+
+    lines += ["", f"Rows from commit {ids('commit')}, code_hash {ids('code_hash')}; each row's "
+              "config_hash is in the .json."]
     return "\n".join(lines) + "\n"
 
 
