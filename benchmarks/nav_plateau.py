@@ -34,7 +34,7 @@ from nav_clip_scale import collect  # noqa: E402
 from tbro.report import write_table  # noqa: E402
 
 RESULTS = REPO / "benchmarks" / "results"
-MILESTONES = (500_000, 1_000_000, 2_000_000, 4_000_000, 8_000_000, 16_000_000)
+MILESTONES = (500_000, 1_000_000, 2_000_000, 4_000_000, 8_000_000, 16_000_000, 32_000_000)
 
 
 def window_success(curve: pd.DataFrame, end: float, window: float) -> tuple[float, int]:
