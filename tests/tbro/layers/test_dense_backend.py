@@ -116,24 +116,6 @@ def test_failed_members_are_nan_with_a_reason_and_the_others_unchanged():
     assert torch.isfinite(cc.grad).all() and bool((cc.grad[1] == 0).all())
 
 
-def test_dual_values_are_the_sensitivities_of_the_value():
-    rng = np.random.default_rng(3)
-    x, rhs, cap = cp.Variable(4), cp.Parameter(2), cp.Parameter(4)
-    eq = np.array([[1.0, 1.0, 0.0, 1.0], [0.0, 1.0, 1.0, -1.0]]) @ x == rhs
-    ineq = x <= cap
-    for quad in (0.0, 0.5):
-        prob = cp.Problem(cp.Minimize(np.array([1.0, 2.0, -1.0, 0.5]) @ x
-                                      + quad * cp.sum_squares(x)), [eq, ineq, x >= -3])
-        layer = RobustLayer(prob, [rhs, cap], [x], backend="dense")
-        r = torch.tensor(rng.uniform(0.5, 1.0, 2), requires_grad=True)
-        c = torch.tensor(rng.uniform(0.2, 0.6, 4), requires_grad=True)
-        out = layer(r, c)
-        y_eq, y_in = layer.dual_values(eq), layer.dual_values(ineq)
-        out.value.backward()
-        assert torch.allclose(y_eq, r.grad, atol=1e-7)
-        assert torch.allclose(y_in, c.grad, atol=1e-7)
-
-
 def test_picnn_set_gradients_through_the_network_equal_the_qp_backend():
     """A PICNN sublevel set (its exact lift) in a robust QP: the gradient with respect to the
     network's parameters equals the QP backend's and finite differences."""

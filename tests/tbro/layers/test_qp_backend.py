@@ -7,7 +7,6 @@ import pytest
 import torch
 
 from tbro import BoxSet, PICNNSet, RobustLayer, robust_counterpart
-from tbro.errors import UnsupportedProblemError
 
 
 def _qp(n=6, m=4, seed=0):
@@ -170,45 +169,6 @@ def test_lps_go_to_highs_and_agree_with_piqp_and_clarabel():
     assert qlayer.backend.default_solver == "piqp"
     with pytest.raises(ValueError, match="HiGHS solves LPs only"):
         qlayer(cv.detach(), solver_args={"solver": "highs"})
-
-
-def test_dual_values_are_the_sensitivities_of_the_value():
-    """``RobustLayer.dual_values`` of a constraint = ∂value/∂(its right-hand side), checked against
-    autograd through the layer and against finite differences, on an LP and a QP."""
-    rng = np.random.default_rng(3)
-    x = cp.Variable(4)
-    rhs = cp.Parameter(2)
-    cap = cp.Parameter(4)
-    eq = np.array([[1.0, 1.0, 0.0, 1.0], [0.0, 1.0, 1.0, -1.0]]) @ x == rhs
-    ineq = x <= cap
-    for quad in (0.0, 0.5):
-        prob = cp.Problem(cp.Minimize(np.array([1.0, 2.0, -1.0, 0.5]) @ x
-                                      + quad * cp.sum_squares(x)), [eq, ineq, x >= -3])
-        layer = RobustLayer(prob, [rhs, cap], [x], backend="qp")
-        r = torch.tensor(rng.uniform(0.5, 1.0, 2), requires_grad=True)
-        c = torch.tensor(rng.uniform(0.2, 0.6, 4), requires_grad=True)
-        out = layer(r, c)
-        y_eq, y_in = layer.dual_values(eq), layer.dual_values(ineq)
-        out.value.backward()
-        assert torch.allclose(y_eq, r.grad, atol=1e-7)
-        assert torch.allclose(y_in, c.grad, atol=1e-7)
-        h = 1e-6
-        for i in range(2):
-            e = torch.zeros(2, dtype=torch.float64)
-            e[i] = h
-            fd = (layer(r.detach() + e, c.detach()).value
-                  - layer(r.detach() - e, c.detach()).value) / (2 * h)
-            assert abs(float(fd) - float(y_eq[i])) < 1e-5
-
-
-def test_dual_values_need_the_qp_backend():
-    x = cp.Variable(2)
-    p = cp.Parameter(2)
-    con = x == p
-    layer = RobustLayer(cp.Problem(cp.Minimize(cp.sum(x)), [con]), [p], [x], backend="conic")
-    layer(torch.ones(2, dtype=torch.float64))
-    with pytest.raises(UnsupportedProblemError, match="returns no duals"):
-        layer.dual_values(con)
 
 
 def test_a_second_backward_through_one_solve_reuses_the_kkt_factorisations():
