@@ -1,4 +1,5 @@
-"""Shared by the backend tests: the edge-shaped problems every backend must solve alike."""
+"""Shared by the backend tests: a box-robust QP with its batched inputs, and the edge-shaped
+problems every backend must solve alike."""
 
 from collections.abc import Callable
 
@@ -7,7 +8,7 @@ import numpy as np
 import pytest
 import torch
 
-from tbro import RobustLayer
+from tbro import BoxSet, RobustLayer, RobustProblem, robust_counterpart
 
 EDGE_SHAPES = ("unconstrained", "equality_only", "matrix_variable_maximize")
 
@@ -52,3 +53,32 @@ def assert_edge_shape_agrees() -> Callable[[str, str, str], None]:
             assert torch.allclose(a_, b_, atol=1e-7)
 
     return check
+
+
+@pytest.fixture
+def box_robust_qp() -> tuple[RobustProblem, cp.Variable, np.ndarray]:
+    """``(robust problem, x, Q)``: min u·x + ½ xᵀQx − a·x over G x ≤ h, Σx = 1, −0.3 ≤ x ≤ 0.8,
+    robust in u over a box; Q has off-diagonal entries. Parameters: u, a, G, h (n = 6, m = 4)."""
+    n, m = 6, 4
+    rng = np.random.default_rng(0)
+    x = cp.Variable(n)
+    u, a = cp.Parameter(n, name="u"), cp.Parameter(n, name="a")
+    g_mat, h = cp.Parameter((m, n), name="G"), cp.Parameter(m, name="h")
+    half = rng.normal(size=(n, n))
+    q_mat = half @ half.T / n + 0.1 * np.eye(n)
+    prob = cp.Problem(cp.Minimize(u @ x + 0.5 * cp.quad_form(x, q_mat) - a @ x),
+                      [g_mat @ x <= h, cp.sum(x) == 1, x >= -0.3, x <= 0.8])
+    return robust_counterpart(prob, u, BoxSet(n)), x, q_mat
+
+
+@pytest.fixture
+def box_robust_qp_inputs() -> tuple[torch.Tensor, ...]:
+    """A batch of 3 float64 inputs of :func:`box_robust_qp` in the robust problem's parameter
+    order: box centre, box radius (> 0.1), a, G, h (> 0.2)."""
+    n, m, batch = 6, 4, 3
+    g = torch.Generator().manual_seed(1)
+    return (torch.randn(batch, n, generator=g, dtype=torch.float64),
+            0.1 + torch.rand(batch, n, generator=g, dtype=torch.float64),
+            torch.randn(batch, n, generator=g, dtype=torch.float64),
+            torch.randn(batch, m, n, generator=g, dtype=torch.float64),
+            0.2 + torch.rand(batch, m, generator=g, dtype=torch.float64))

@@ -7,29 +7,8 @@ import numpy as np
 import pytest
 import torch
 
-from tbro import PICNN, BoxSet, PICNNSet, RobustLayer, robust_counterpart
+from tbro import PICNN, PICNNSet, RobustLayer, robust_counterpart
 from tbro.errors import UnsupportedProblemError
-
-
-def _box_robust_qp(n=6, m=4, seed=0):
-    rng = np.random.default_rng(seed)
-    x = cp.Variable(n)
-    u, a = cp.Parameter(n, name="u"), cp.Parameter(n, name="a")
-    g_mat, h = cp.Parameter((m, n), name="G"), cp.Parameter(m, name="h")
-    half = rng.normal(size=(n, n))
-    prob = cp.Problem(cp.Minimize(u @ x + 0.5 * cp.quad_form(x, half @ half.T / n + 0.1 * np.eye(n))
-                                  - a @ x),
-                      [g_mat @ x <= h, cp.sum(x) == 1, x >= -0.3, x <= 0.8])
-    return robust_counterpart(prob, u, BoxSet(n)), x
-
-
-def _inputs(n=6, m=4, batch=3, seed=1):
-    g = torch.Generator().manual_seed(seed)
-    return (torch.randn(batch, n, generator=g, dtype=torch.float64),
-            0.1 + torch.rand(batch, n, generator=g, dtype=torch.float64),
-            torch.randn(batch, n, generator=g, dtype=torch.float64),
-            torch.randn(batch, m, n, generator=g, dtype=torch.float64),
-            0.2 + torch.rand(batch, m, generator=g, dtype=torch.float64))
 
 
 def _loss_and_grads(layer, ins, w):
@@ -40,9 +19,11 @@ def _loss_and_grads(layer, ins, w):
     return out, torch.autograd.grad(loss, leaves)
 
 
-def test_values_solutions_and_gradients_equal_the_qp_backend_and_finite_differences():
-    rp, x = _box_robust_qp()
-    ins = _inputs()
+def test_values_solutions_and_gradients_equal_the_qp_backend_and_finite_differences(
+    box_robust_qp, box_robust_qp_inputs,
+):
+    rp, x, _ = box_robust_qp
+    ins = box_robust_qp_inputs
     w = torch.randn(3, 6, generator=torch.Generator().manual_seed(9), dtype=torch.float64)
     dense = RobustLayer.from_robust(rp, variables=[x], backend="dense")
     qp = RobustLayer.from_robust(rp, variables=[x], backend="qp")
@@ -157,9 +138,9 @@ def test_picnn_set_gradients_through_the_network_equal_the_qp_backend():
             assert float(gd[0][idx]) == pytest.approx((fp - fm) / (2 * h), rel=1e-4, abs=1e-7)
 
 
-def test_float32_in_float32_out_and_bad_input_raises():
-    rp, x = _box_robust_qp()
-    ins = [t.float() for t in _inputs()]
+def test_float32_in_float32_out_and_bad_input_raises(box_robust_qp, box_robust_qp_inputs):
+    rp, x, _ = box_robust_qp
+    ins = [t.float() for t in box_robust_qp_inputs]
     layer = RobustLayer.from_robust(rp, variables=[x], backend="dense")
     out = layer(*ins)
     assert out.value.dtype == torch.float32 and out.solution[0].dtype == torch.float32

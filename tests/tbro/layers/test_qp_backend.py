@@ -6,38 +6,14 @@ import numpy as np
 import pytest
 import torch
 
-from tbro import BoxSet, PICNNSet, RobustLayer, robust_counterpart
+from tbro import PICNNSet, RobustLayer, robust_counterpart
 
 
-def _qp(n=6, m=4, seed=0):
-    """A QP with a box-robust objective, a general quadratic form, equalities and active bounds."""
-    rng = np.random.default_rng(seed)
-    x = cp.Variable(n)
-    u, a = cp.Parameter(n, name="u"), cp.Parameter(n, name="a")
-    g_mat, h = cp.Parameter((m, n), name="G"), cp.Parameter(m, name="h")
-    m_half = rng.normal(size=(n, n))
-    q_mat = m_half @ m_half.T / n + 0.1 * np.eye(n)  # off-diagonal entries
-    prob = cp.Problem(cp.Minimize(u @ x + 0.5 * cp.quad_form(x, q_mat) - a @ x),
-                      [g_mat @ x <= h, cp.sum(x) == 1, x >= -0.3, x <= 0.8])
-    rp = robust_counterpart(prob, u, BoxSet(n))
-    return rp, x, q_mat
-
-
-def _inputs(n=6, m=4, batch=3, seed=1):
-    g = torch.Generator().manual_seed(seed)
-    c = torch.randn(batch, n, generator=g, dtype=torch.float64)
-    r = 0.1 + torch.rand(batch, n, generator=g, dtype=torch.float64)
-    a = torch.randn(batch, n, generator=g, dtype=torch.float64)
-    gm = torch.randn(batch, m, n, generator=g, dtype=torch.float64)
-    h = 0.2 + torch.rand(batch, m, generator=g, dtype=torch.float64)
-    return c, r, a, gm, h
-
-
-def test_value_equals_cvxpy_including_off_diagonal_quadratic_forms():
-    rp, x, _ = _qp()
+def test_value_equals_cvxpy_including_off_diagonal_quadratic_forms(box_robust_qp, box_robust_qp_inputs):
+    rp, x, _ = box_robust_qp
     layer = RobustLayer.from_robust(rp, variables=[x])
     assert layer.backend_name == "qp"
-    ins = _inputs()
+    ins = box_robust_qp_inputs
     out = layer(*ins)
     assert out.ok.all()
     for i in range(3):
@@ -49,11 +25,13 @@ def test_value_equals_cvxpy_including_off_diagonal_quadratic_forms():
 
 
 @pytest.mark.parametrize("dense", [True, False])
-def test_gradients_equal_central_finite_differences_and_the_dense_reference(dense):
+def test_gradients_equal_central_finite_differences_and_the_dense_reference(
+    dense, box_robust_qp, box_robust_qp_inputs,
+):
     """Both paths of the backend: PIQP's dense interface (the default for a problem this small)
     and the sparse one."""
-    rp, x, _ = _qp()
-    ins = _inputs()
+    rp, x, _ = box_robust_qp
+    ins = box_robust_qp_inputs
     w = torch.randn(3, 6, generator=torch.Generator().manual_seed(9), dtype=torch.float64)
     qp = RobustLayer.from_robust(rp, variables=[x], solver_args={"dense": dense})
     qp(*ins)
@@ -171,11 +149,13 @@ def test_lps_go_to_highs_and_agree_with_piqp_and_clarabel():
         qlayer(cv.detach(), solver_args={"solver": "highs"})
 
 
-def test_a_second_backward_through_one_solve_reuses_the_kkt_factorisations():
+def test_a_second_backward_through_one_solve_reuses_the_kkt_factorisations(
+    box_robust_qp, box_robust_qp_inputs,
+):
     """Two ``autograd.grad`` calls through the same forward (as GVM does for its two surrogates)
     give the gradients of two separate forwards; the second reuses the first's factorisations."""
-    rp, x, _ = _qp()
-    ins = _inputs()
+    rp, x, _ = box_robust_qp
+    ins = box_robust_qp_inputs
     layer = RobustLayer.from_robust(rp, variables=[x])
     gen = torch.Generator().manual_seed(2)
     w1, w2 = (torch.randn(3, 6, generator=gen, dtype=torch.float64) for _ in range(2))
@@ -190,14 +170,16 @@ def test_a_second_backward_through_one_solve_reuses_the_kkt_factorisations():
             assert torch.equal(a, b)
 
 
-def test_dense_and_sparse_paths_agree_and_auto_picks_by_size(monkeypatch):
+def test_dense_and_sparse_paths_agree_and_auto_picks_by_size(
+    monkeypatch, box_robust_qp, box_robust_qp_inputs,
+):
     """``solver_args["dense"]``: the dense path (dense assembly, PIQP's dense interface, dense
     LU adjoint) gives the sparse path's solutions, duals and gradients; ``"auto"`` takes it for
     a small problem and not above :data:`DENSE_AUTO_MAX_ENTRIES`; a bad value names the key."""
     import tbro.layers.qp_backend as qb
 
-    rp, x, _ = _qp()
-    ins = _inputs()
+    rp, x, _ = box_robust_qp
+    ins = box_robust_qp_inputs
     w = torch.randn(3, 6, generator=torch.Generator().manual_seed(5), dtype=torch.float64)
     out = {}
     for dense in (True, False):
