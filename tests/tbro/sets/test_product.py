@@ -1,6 +1,8 @@
 """Product sets and product predictors: support = sum of block supports, zero blocks are free,
 one normalised threshold describes exactly the product of the block sets."""
 
+import warnings
+
 import cvxpy as cp
 import numpy as np
 import pytest
@@ -114,15 +116,28 @@ def test_product_membership_agrees_with_the_normalised_score():
     model.eval()
     assert int(model.score_seen) == 1 and not torch.allclose(model.score_scale,
                                                              torch.ones(2, dtype=torch.float64))
+    picnn = model.parts[0]
     with torch.no_grad():
         s = model.score(x, y)
         q = float(s.median())
-        params = model.set_params(x, q)
+        # members whose PICNN block has its centre outside the block's set: there the
+        # non-emptiness guard raises that block's threshold (and warns), so the set only grows
+        f = model.features(x)
+        mu = picnn.mean(f)
+        guarded = (picnn.picnn(f, torch.zeros_like(mu)) > model.block_thresholds(q)[0]).numpy()
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            params = model.set_params(x, q)
+    assert picnn.guard_fired == int(guarded.sum()) < 5
+    assert len([w for w in caught if "guard fired" in str(w.message)]) == int(guarded.any())
     S = model.make_set()
     for i in range(40):
         inside = S.contains(y[i].numpy(), *[p[i].numpy() for p in params], tol=1e-7)
         if abs(float(s[i]) - q) > 1e-6:
-            assert inside == bool(s[i] <= q), (i, float(s[i]), q)
+            if guarded[i]:
+                assert inside or not bool(s[i] <= q), (i, float(s[i]), q)
+            else:
+                assert inside == bool(s[i] <= q), (i, float(s[i]), q)
 
 
 def test_score_normalisation_moves_only_in_training_mode_pred_loss():
