@@ -169,18 +169,11 @@ class NeuroConfig:
         if not isinstance(self.outside_in_game, bool):
             raise ValueError(f"NeuroConfig.outside_in_game must be a bool, got "
                              f"{self.outside_in_game!r}")
-        if self.task_objective not in TASK_OBJECTIVES:
-            raise ValueError(f"NeuroConfig.task_objective must be one of {list(TASK_OBJECTIVES)}, "
-                             f"got {self.task_objective!r}")
-        if self.grad_clip not in GRAD_CLIPS:
-            raise ValueError(f"NeuroConfig.grad_clip must be one of {list(GRAD_CLIPS)}, got "
-                             f"{self.grad_clip!r}")
-        if self.plan_gate not in PLAN_GATES:
-            raise ValueError(f"NeuroConfig.plan_gate must be one of {list(PLAN_GATES)}, got "
-                             f"{self.plan_gate!r}")
-        if self.ablation not in ABLATIONS:
-            raise ValueError(f"NeuroConfig.ablation must be one of {list(ABLATIONS)}, got "
-                             f"{self.ablation!r}")
+        for name, choices in (("task_objective", TASK_OBJECTIVES), ("grad_clip", GRAD_CLIPS),
+                              ("plan_gate", PLAN_GATES), ("ablation", ABLATIONS)):
+            value = getattr(self, name)
+            if value not in choices:
+                raise ValueError(f"NeuroConfig.{name} must be one of {list(choices)}, got {value!r}")
 
     def library(self) -> PathLibrary:
         """The planner's path library."""

@@ -273,6 +273,12 @@ def test_with_the_outside_vertex_in_the_set_only_the_in_grid_game_reaches_the_pi
     assert norms[True] < 1e-7 and norms[False] > 1e-3, norms
 
 
+@pytest.mark.parametrize("field", ["task_objective", "grad_clip", "plan_gate", "ablation"])
+def test_a_choice_field_outside_its_choices_is_an_error_naming_it(field):
+    with pytest.raises(ValueError, match=rf"NeuroConfig\.{field} must be one of \["):
+        NeuroConfig(**{field: "no-such-choice"})
+
+
 def test_outside_in_game_must_be_a_bool_and_is_a_config_key():
     with pytest.raises(ValueError, match="outside_in_game"):
         NeuroConfig(outside_in_game=1)
