@@ -15,6 +15,11 @@ file. This joins them into the two tables a reader wants first:
    pooled with its bootstrap interval over episodes, the t-interval over seeds, and the same for
    test SPL and family Success.
 
+Those are m = 2 (``nav_baselines.csv``). Where ``nav_baselines_m1.csv`` / ``_m3.csv`` exist (the
+same benchmark with ``--m 1`` / ``--m 3 --out ...``), table 1 follows for that m too, its gains from
+``nav_plateau_m<m>.json`` (``python benchmarks/nav_plateau.py --run
+benchmarks/results/nav_baselines_m<m>_run --out benchmarks/results/nav_plateau_m<m>``).
+
     python benchmarks/nav_baselines_summary.py [--results benchmarks/results] [--seeds 0,1,2]
 """
 
@@ -157,7 +162,24 @@ def _cis(r: Any, name: str) -> str:
             f"[{_signed(v['t_lo'])}, {_signed(v['t_hi'])}]")
 
 
-def markdown(table1: pd.DataFrame, table2: pd.DataFrame, seeds: list[int]) -> str:
+OTHER_M = (1, 3)  # m = 2 is nav_baselines.csv; these are nav_baselines_m<m>.csv
+PLATEAU_COLUMNS = ["task", "agent", "milestone", "seeds", "gain", "gain_lo", "gain_hi", "plateau"]
+STANDING_HEADER = ["| task | agent | frames | train Success (last 100k frames) | test Success "
+                   "| family Success | test SPL | last-quarter gain [t over seeds] | plateau |",
+                   "|---|---|---|---|---|---|---|---|---|"]
+
+
+def _standing_rows(table1: pd.DataFrame) -> list[str]:
+    return [f"| {TASK[r.task]} | {LABEL[r.agent]} | {frames_label(r.milestone)} | "
+            f"{_pm(r.train, r.train_std)} | {_pm(r.test_success, r.test_success_std)} | "
+            f"{_pm(r.family_success, r.family_success_std)} | {_pm(r.test_spl, r.test_spl_std)} | "
+            f"{_signed(r.gain)} [{_signed(r.gain_lo)}, {_signed(r.gain_hi)}] | {r.plateau} |"
+            for r in table1.itertuples()]
+
+
+def markdown(table1: pd.DataFrame, table2: pd.DataFrame, seeds: list[int],
+             other_m: dict[int, pd.DataFrame] | None = None) -> str:
+    """The two tables (m = 2), then table 1 for each m of ``other_m`` that has rows."""
     lines = [f"Where each baseline stands (`python benchmarks/nav_baselines_summary.py`, from "
              f"`nav_baselines.csv`, `nav_plateau.json` and `nav_paired_*.json`; seeds "
              f"{', '.join(map(str, seeds))}; mean ± std over seeds of the per-seed means at the "
@@ -165,16 +187,7 @@ def markdown(table1: pd.DataFrame, table2: pd.DataFrame, seeds: list[int]) -> st
              "the last 100k frames before M (the CSV's `train_success_window`, "
              "`nav_baselines.py`'s default `--plateau-window`); gain = training-episode Success over the "
              "200k frames before M minus before 3M/4, mean [95 % t over seeds]; plateau = gain "
-             "< 0.03 at M and at 2M):", "",
-             "| task | agent | frames | train Success (last 100k frames) | test Success | family Success "
-             "| test SPL | last-quarter gain [t over seeds] | plateau |",
-             "|---|---|---|---|---|---|---|---|---|"]
-    for r in table1.itertuples():
-        lines.append(
-            f"| {TASK[r.task]} | {LABEL[r.agent]} | {frames_label(r.milestone)} | "
-            f"{_pm(r.train, r.train_std)} | {_pm(r.test_success, r.test_success_std)} | "
-            f"{_pm(r.family_success, r.family_success_std)} | {_pm(r.test_spl, r.test_spl_std)} | "
-            f"{_signed(r.gain)} [{_signed(r.gain_lo)}, {_signed(r.gain_hi)}] | {r.plateau} |")
+             "< 0.03 at M and at 2M):", "", *STANDING_HEADER, *_standing_rows(table1)]
     lines += ["", "Paired per evaluation episode against OracleEgoMap (same seed, same 500 + 500 "
               "episodes; `python benchmarks/nav_paired.py --a oracleegomap --b B --task T "
               "--milestone M`), B − OracleEgoMap at the largest milestone paired: pooled over "
@@ -189,13 +202,32 @@ def markdown(table1: pd.DataFrame, table2: pd.DataFrame, seeds: list[int]) -> st
             f"| {TASK[r.task]} | {LABEL[r.agent]} | {frames_label(r.milestone)} | "
             f"{r.test_success_per_seed.replace('-', '−')} | {_cis(r, 'test_success')} | "
             f"{_cis(r, 'test_spl')} | {_cis(r, 'family_success')} |")
+    tables = [table1, table2]
+    for m, t in sorted((other_m or {}).items()):
+        if t.empty:
+            continue
+        tables.append(t)
+        lines += ["", f"With m = {m} goal{'s' if m > 1 else ''} (`nav_baselines_m{m}.csv`, gains "
+                  f"from `nav_plateau_m{m}.json`; same columns and rule"
+                  + ("; with one goal S-MON and U-MON are the same task" if m == 1 else "")
+                  + "):", "", *STANDING_HEADER, *_standing_rows(t)]
+
     def ids(key: str) -> str:
-        return ", ".join(sorted(set(table1.get(key, pd.Series(dtype=str)))
-                                | set(table2.get(key, pd.Series(dtype=str)))))
+        return ", ".join(sorted(set().union(*(set(t.get(key, pd.Series(dtype=str)))
+                                              for t in tables))))
 
     lines += ["", f"Rows from commit {ids('commit')}, code_hash {ids('code_hash')}; each row's "
               "config_hash is in the .json."]
     return "\n".join(lines) + "\n"
+
+
+def standing_at_m(results: Path, m: int, seeds: list[int]) -> pd.DataFrame:
+    """Table 1 from ``nav_baselines_m<m>.csv`` and (when written) ``nav_plateau_m<m>.json``."""
+    rows = pd.read_csv(results / f"nav_baselines_m{m}.csv")
+    path = results / f"nav_plateau_m{m}.json"
+    plateau = (pd.DataFrame(json.loads(path.read_text("utf-8"))) if path.exists()
+               else pd.DataFrame(columns=PLATEAU_COLUMNS))
+    return standing(rows, plateau, seeds)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -215,11 +247,14 @@ def main(argv: list[str] | None = None) -> int:
     rows = pd.read_csv(args.results / "nav_baselines.csv")
     plateau = pd.DataFrame(json.loads((args.results / "nav_plateau.json").read_text("utf-8")))
     t1, t2 = standing(rows, plateau, seeds), paired(args.results)
-    md = markdown(t1, t2, seeds)
+    other = {m: standing_at_m(args.results, m, seeds) for m in OTHER_M
+             if (args.results / f"nav_baselines_m{m}.csv").exists()}
+    md = markdown(t1, t2, seeds, other)
     out = args.out or args.results / "nav_baselines_summary"
     atomic_write_text(out.with_suffix(".md"), md)
-    atomic_write_json(out.with_suffix(".json"), {"standing": t1.to_dict("records"),
-                                                 "paired": t2.to_dict("records")})
+    atomic_write_json(out.with_suffix(".json"), {
+        "standing": t1.to_dict("records"), "paired": t2.to_dict("records"),
+        **{f"standing_m{m}": t.to_dict("records") for m, t in other.items()}})
     print(md)
     return 0
 

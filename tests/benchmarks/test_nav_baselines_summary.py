@@ -107,3 +107,35 @@ def test_committed_summary_regenerates_and_the_readme_shows_it(tmp_path):
     assert len(rows) >= 4
     missing = [line for line in rows if line not in readme]
     assert missing == []
+
+
+def test_an_m1_table_follows_where_its_csv_exists(tmp_path):
+    def csv(name: str, success: float) -> None:
+        pd.DataFrame([_row("oracleegomap", s, 4_000_000, split, success + 0.1 * s)
+                      for s in (0, 1, 2) for split in ("test", "test_family")]
+                     ).to_csv(tmp_path / name, index=False)
+
+    def gains(name: str, ok: bool) -> None:
+        (tmp_path / name).write_text(json.dumps([{
+            "task": "umon", "agent": "oracleegomap", "milestone": m, "seeds": "0,1,2",
+            "gain": 0.01 if ok else 0.2, "gain_lo": 0.0, "gain_hi": 0.3, "plateau": ok}
+            for m in (2_000_000, 4_000_000)]))
+
+    csv("nav_baselines.csv", 0.5)
+    gains("nav_plateau.json", False)
+    main(["--results", str(tmp_path)])
+    md = (tmp_path / "nav_baselines_summary.md").read_text(encoding="utf-8")
+    assert "m = 1" not in md and md.count("| U-MON | OracleEgoMap |") == 1
+    csv("nav_baselines_m1.csv", 0.8)  # no nav_plateau_m1.json yet: no status
+    main(["--results", str(tmp_path)])
+    md = (tmp_path / "nav_baselines_summary.md").read_text(encoding="utf-8")
+    m1 = md.split("With m = 1 goal (")[1]
+    assert "| U-MON | OracleEgoMap | 4M | 1.000 ± 0.082 | 0.900 ± 0.082 |" in m1
+    assert m1.rstrip().splitlines()[-3].endswith("| — [—, —] | — |")
+    gains("nav_plateau_m1.json", True)
+    main(["--results", str(tmp_path)])
+    m1 = (tmp_path / "nav_baselines_summary.md").read_text(encoding="utf-8").split("m = 1 goal")[1]
+    assert "| +0.010 [+0.000, +0.300] | yes, from 2M (held at 4M) |" in m1
+    data = json.loads((tmp_path / "nav_baselines_summary.json").read_text(encoding="utf-8"))
+    assert [r["test_success"] for r in data["standing_m1"]] == [pytest.approx(0.9)]
+    assert [r["test_success"] for r in data["standing"]] == [pytest.approx(0.6)]
