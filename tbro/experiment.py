@@ -285,6 +285,54 @@ def _order(rows: dict[Cell, dict[str, Any]], cells: list[Cell]) -> list[dict[str
     return [rows[c] for c in sorted(rows, key=lambda c: (index.get(c, len(index)), c))]
 
 
+def _done_rows(csv_path: Path, code_hash: str) -> dict[Cell, dict[str, Any]]:
+    """The rows already in ``results.csv``, refused if another code version wrote any."""
+    rows: dict[Cell, dict[str, Any]] = {}
+    if csv_path.exists():
+        for r in pd.read_csv(csv_path).to_dict("records"):
+            rows[Cell(int(r["seed"]), r["set"], r["method"], float(r["alpha"]))] = r
+    mixed = sorted({str(r.get("code_hash")) for r in rows.values()} - {code_hash})
+    if mixed:
+        raise ValueError(f"{csv_path} holds rows from other code (code_hash {mixed}, this is "
+                         f"{code_hash}); results of different code versions are never "
+                         "mixed in one table: use a new run folder (--out)")
+    return rows
+
+
+def _write_tables(run_dir: Path, csv_path: Path,
+                  ordered: list[dict[str, Any]]) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """Rewrite ``results.csv`` in grid order where needed, then the summary and the paired
+    tables against ETO and nominal; returns (results, summary)."""
+    if ordered and csv_path.exists():  # rows of earlier runs with other grids: put this grid first
+        on_disk = pd.read_csv(csv_path)
+        keys = [(int(r["seed"]), r["set"], r["method"], float(r["alpha"])) for r in ordered]
+        if keys != list(zip(on_disk["seed"].astype(int), on_disk["set"], on_disk["method"],
+                            on_disk["alpha"].astype(float), strict=True)):
+            atomic_write_csv(csv_path, ordered)
+    results = pd.DataFrame(ordered)
+    summary = summarize(results)
+    write_summary(run_dir, summary)
+    for baseline in ("eto", "nominal"):
+        if baseline in set(results.get("method", [])) and results["method"].nunique() > 1:
+            table = paired_differences(run_dir, results, baseline)
+            write_table(run_dir / f"paired_vs_{baseline}", table, format_paired(table, baseline))
+    return results, summary
+
+
+def _domain_report(domain: SupervisedDomain, ctx: _Context, run_dir: Path, cells: list[Cell],
+                   results: pd.DataFrame, summary: pd.DataFrame) -> None:
+    """The domain's own report (plots, extra tables) from the first seed's saved models."""
+    first = int(domain.config.seeds[0])
+    splits = ctx.splits(first)
+    models = {}
+    for c in cells:
+        path = run_dir / "models" / f"{c.model_stem}.pt"
+        if c.seed == first and path.exists():
+            models[(c.seed, c.set, c.method, c.alpha)] = _load(
+                domain.make_predictor(c.set, splits), path)
+    domain.report(run_dir, results, summary, models, {first: splits})
+
+
 def run_experiment(domain: SupervisedDomain, run_dir: str | Path, progress: bool = True,
                    executor: str = "inline", workers: int = 1, address: str | None = None,
                    threads: int = 0) -> dict[str, Any]:
@@ -302,15 +350,7 @@ def run_experiment(domain: SupervisedDomain, run_dir: str | Path, progress: bool
     atomic_write_json(run_dir / "config.json", {"domain": domain.name, **config})
     csv_path = run_dir / "results.csv"
     prov = provenance({"domain": domain.name, **config})
-    rows: dict[Cell, dict[str, Any]] = {}
-    if csv_path.exists():
-        for r in pd.read_csv(csv_path).to_dict("records"):
-            rows[Cell(int(r["seed"]), r["set"], r["method"], float(r["alpha"]))] = r
-    mixed = sorted({str(r.get("code_hash")) for r in rows.values()} - {prov["code_hash"]})
-    if mixed:
-        raise ValueError(f"{csv_path} holds rows from other code (code_hash {mixed}, this is "
-                         f"{prov['code_hash']}); results of different code versions are never "
-                         "mixed in one table: use a new run folder (--out)")
+    rows = _done_rows(csv_path, prov["code_hash"])
     cells = grid(domain.config)
     todo = [c for c in cells if c not in rows]
     inline = executor == "inline"
@@ -382,30 +422,9 @@ def run_experiment(domain: SupervisedDomain, run_dir: str | Path, progress: bool
                 bar.set_postfix(running=ex.running, failed=len(failures))
         bar.close()
     atomic_write_json(run_dir / "failures.json", failures)
-    ordered = _order(rows, cells)
-    if rows and csv_path.exists():  # rows of earlier runs with other grids: put this grid first
-        on_disk = pd.read_csv(csv_path)
-        keys = [(int(r["seed"]), r["set"], r["method"], float(r["alpha"])) for r in ordered]
-        if keys != list(zip(on_disk["seed"].astype(int), on_disk["set"], on_disk["method"],
-                            on_disk["alpha"].astype(float), strict=True)):
-            atomic_write_csv(csv_path, ordered)
-    results = pd.DataFrame(ordered)
-    summary = summarize(results)
-    write_summary(run_dir, summary)
-    for baseline in ("eto", "nominal"):
-        if baseline in set(results.get("method", [])) and results["method"].nunique() > 1:
-            table = paired_differences(run_dir, results, baseline)
-            write_table(run_dir / f"paired_vs_{baseline}", table, format_paired(table, baseline))
+    results, summary = _write_tables(run_dir, csv_path, _order(rows, cells))
     if not failures and not results.empty:
-        first = int(domain.config.seeds[0])
-        splits = ctx.splits(first)
-        models = {}
-        for c in cells:
-            path = run_dir / "models" / f"{c.model_stem}.pt"
-            if c.seed == first and path.exists():
-                models[(c.seed, c.set, c.method, c.alpha)] = _load(
-                    domain.make_predictor(c.set, splits), path)
-        domain.report(run_dir, results, summary, models, {first: splits})
+        _domain_report(domain, ctx, run_dir, cells, results, summary)
     if failures:
         print(f"tbro: {len(failures)} job(s) failed:", file=sys.stderr)
         for k, v in failures.items():
