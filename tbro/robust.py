@@ -312,8 +312,8 @@ def robust_counterpart(problem: cp.Problem,
     return _robust_one(problem, uncertain, uset)
 
 
-def _robust_one(problem: cp.Problem, uncertain: cp.Parameter,
-                uset: UncertaintySet) -> RobustProblem:
+def _check_robust_inputs(problem: cp.Problem, uncertain: cp.Parameter,
+                         uset: UncertaintySet) -> None:
     if not isinstance(problem, cp.Problem):
         raise TypeError(f"problem must be a cvxpy Problem, got {type(problem).__name__}")
     if not isinstance(uncertain, cp.Parameter):
@@ -326,11 +326,20 @@ def _robust_one(problem: cp.Problem, uncertain: cp.Parameter,
     if uncertain.id not in {p.id for p in problem.parameters()}:
         raise ValueError(f"uncertain parameter '{uncertain.name()}' does not appear in problem")
 
-    count = 0
-    minimize = isinstance(problem.objective, cp.Minimize)
+
+def _zeroed(term: Expression, uncertain: cp.Parameter) -> Expression:
+    """``term`` with the uncertain parameter set to zero (its certain part), folded."""
+    return fold(substitute(term, {uncertain.id: cp.Constant(np.zeros(uncertain.shape))}))
+
+
+def _robust_objective(objective: cp.Minimize | cp.Maximize, uncertain: cp.Parameter,
+                      uset: UncertaintySet) -> tuple[cp.Minimize | cp.Maximize,
+                                                     list[cp.Constraint], int]:
+    """The worst-case objective, its support constraints and the occurrences replaced (0/1)."""
+    minimize = isinstance(objective, cp.Minimize)
     sign = 1.0 if minimize else -1.0
     obj_terms, extra, zs = [], [], []
-    for term in split_terms(problem.objective.expr):
+    for term in split_terms(objective.expr):
         if not _contains(term, uncertain):
             obj_terms.append(term)
             continue
@@ -342,9 +351,9 @@ def _robust_one(problem: cp.Problem, uncertain: cp.Parameter,
             obj_terms.append(cp.Constant(0.0))
             zs.append(direct)
         else:
-            obj_terms.append(fold(substitute(term, {uncertain.id: cp.Constant(
-                np.zeros(uncertain.shape))})))
+            obj_terms.append(_zeroed(term, uncertain))
             zs.append(coefficient_rows(term, uncertain))
+    count = 0
     if zs:
         # one worst case for the whole objective: h(Σ z_j), not Σ h(z_j)
         if len(zs) == 1 and not isinstance(zs[0], list):
@@ -356,57 +365,74 @@ def _robust_one(problem: cp.Problem, uncertain: cp.Parameter,
         h, cons = uset.support(z)
         obj_terms.append(sign * h)
         extra += cons
-        count += 1
-    objective_expr = cp.sum(cp.hstack([cp.reshape(t, (1,), order="F") for t in obj_terms]))
-    objective = cp.Minimize(objective_expr) if minimize else cp.Maximize(objective_expr)
+        count = 1
+    expr = cp.sum(cp.hstack([cp.reshape(t, (1,), order="F") for t in obj_terms]))
+    return (cp.Minimize(expr) if minimize else cp.Maximize(expr)), extra, count
 
+
+def _robust_inequality(c: cp.Constraint, uncertain: cp.Parameter, uset: UncertaintySet
+                       ) -> tuple[list[cp.Constraint], list[cp.Constraint], int]:
+    """An uncertain inequality as one scalar worst-case row per entry: (rows, support
+    constraints, occurrences replaced)."""
+    if isinstance(c, Inequality):
+        g = c.args[0] - c.args[1]
+    elif isinstance(c, NonPos):
+        g = c.args[0]
+    elif isinstance(c, NonNeg):
+        g = -c.args[0]
+    else:
+        raise NonAffineUncertaintyError(
+            f"uncertain parameter '{uncertain.name()}' appears in the constraint '{c}' of "
+            f"type {type(c).__name__}; only inequality constraints can hold for every "
+            f"u in the set (a robust equality is generally infeasible)")
+    terms = split_terms(g)
+    flat_terms = [cp.reshape(t, (t.size,), order="F") if t.size > 1 else t for t in terms]
+    m = max(t.size for t in terms)
+    # terms in the uncertain data alone (a fixed coefficient, e.g. a load in a voltage row):
+    # their base and coefficients are numbers, read off once per term, not once per row
+    numeric = {k: _numeric_coefficients(ft, uncertain) for k, ft in enumerate(flat_terms)
+               if _contains(ft, uncertain) and _data_only(ft, uncertain)}
+    rows: list[cp.Constraint] = []
+    extra: list[cp.Constraint] = []
+    count = 0
+    for i in range(m):
+        row, zs = [], []
+        for k, ft in enumerate(flat_terms):
+            if k in numeric:
+                base, coef = numeric[k]
+                j = i if ft.size > 1 else 0
+                row.append(cp.Constant(float(base[j])))
+                zs.append(coef[j])
+                continue
+            ti = ft[i] if ft.size > 1 else ft
+            if not _contains(ti, uncertain):
+                row.append(ti)
+                continue
+            _check_affine_occurrence(ti, uncertain, f"constraint '{c}'")
+            row.append(_zeroed(ti, uncertain))
+            zs.append(coefficient_rows(ti, uncertain))
+        if zs:
+            h, cons = uset.support(_sum_rows(zs))
+            row.append(h)
+            extra += cons
+            count += 1
+        rows.append(cp.sum(cp.hstack([cp.reshape(r, (1,), order="F") for r in row])) <= 0)
+    return rows, extra, count
+
+
+def _robust_one(problem: cp.Problem, uncertain: cp.Parameter,
+                uset: UncertaintySet) -> RobustProblem:
+    _check_robust_inputs(problem, uncertain, uset)
+    objective, extra, count = _robust_objective(problem.objective, uncertain, uset)
     constraints: list[cp.Constraint] = []
     for c in problem.constraints:
         if not _contains_expr_tree(c, uncertain):
             constraints.append(c)
             continue
-        if isinstance(c, Inequality):
-            g = c.args[0] - c.args[1]
-        elif isinstance(c, NonPos):
-            g = c.args[0]
-        elif isinstance(c, NonNeg):
-            g = -c.args[0]
-        else:
-            raise NonAffineUncertaintyError(
-                f"uncertain parameter '{uncertain.name()}' appears in the constraint '{c}' of "
-                f"type {type(c).__name__}; only inequality constraints can hold for every "
-                f"u in the set (a robust equality is generally infeasible)")
-        terms = split_terms(g)
-        flat_terms = [cp.reshape(t, (t.size,), order="F") if t.size > 1 else t for t in terms]
-        m = max(t.size for t in terms)
-        # terms in the uncertain data alone (a fixed coefficient, e.g. a load in a voltage row):
-        # their base and coefficients are numbers, read off once per term, not once per row
-        numeric = {k: _numeric_coefficients(ft, uncertain) for k, ft in enumerate(flat_terms)
-                   if _contains(ft, uncertain) and _data_only(ft, uncertain)}
-        for i in range(m):
-            row, zs = [], []
-            for k, ft in enumerate(flat_terms):
-                if k in numeric:
-                    base, coef = numeric[k]
-                    j = i if ft.size > 1 else 0
-                    row.append(cp.Constant(float(base[j])))
-                    zs.append(coef[j])
-                    continue
-                ti = ft[i] if ft.size > 1 else ft
-                if not _contains(ti, uncertain):
-                    row.append(ti)
-                    continue
-                _check_affine_occurrence(ti, uncertain, f"constraint '{c}'")
-                row.append(fold(substitute(ti, {uncertain.id: cp.Constant(
-                    np.zeros(uncertain.shape))})))
-                zs.append(coefficient_rows(ti, uncertain))
-            if zs:
-                h, cons = uset.support(_sum_rows(zs))
-                row.append(h)
-                extra += cons
-                count += 1
-            constraints.append(cp.sum(cp.hstack([cp.reshape(r, (1,), order="F")
-                                                 for r in row])) <= 0)
+        rows, cons, n = _robust_inequality(c, uncertain, uset)
+        constraints += rows
+        extra += cons
+        count += n
     robust = cp.Problem(objective, constraints + extra)
     notes = []
     if not robust.is_dcp():
