@@ -48,13 +48,10 @@ from tbro_domains.navigation.agents.neuro import (
     plan_steps,
 )
 from tbro_domains.navigation.agents.neuro_acting import NeuroActing, sample_mixture
-from tbro_domains.navigation.agents.policy import obs_to_tensors
 from tbro_domains.navigation.agents.ppo import (
     EnvFactory,
     PPOConfig,
     PPOTrainer,
-    finished_episode_metrics,
-    privileged_labels,
 )
 from tbro_domains.navigation.agents.rollout_calibration import RolloutCalibrator
 from tbro_domains.navigation.agents.storage import RolloutStorage, compute_gae
@@ -204,10 +201,7 @@ class NeuroTrainer(PPOTrainer):
         n_informative = 0.0
         st.h0.copy_(self._h)
         for t in range(cfg.rollout_len):
-            st.insert_obs(t, self._obs, self._masks)
-            valid, seen, direction, dist = self._labels
-            st.aux_valid[t], st.aux_seen[t] = valid, seen
-            st.aux_direction[t], st.aux_distance[t] = direction, dist
+            self._insert_inputs(t)
             out = self.acting.step(self._obs, self._h, self._masks, self._ep_steps, q)
             phi = self._potential(out)
             if t > 0:  # complete r_task of the previous step of continuing episodes
@@ -237,37 +231,18 @@ class NeuroTrainer(PPOTrainer):
             st.task_values[t] = out["task_values"]
             st.planned[t], st.cats[t], st.cells[t] = planned, cats, cells
             st.blocked[t] = out["blocked"]
-            obs, rew, term, trunc, infos = self.envs.step(actions.numpy())
-            rewards = torch.as_tensor(np.asarray(rew, dtype=np.float32))
-            done = np.logical_or(term, trunc)
-            self._ep_return += np.asarray(rew, dtype=np.float64)
-            self._ep_steps += 1
-            boot = np.nonzero(np.logical_and(trunc, np.logical_not(term)))[0]
+            obs, rewards, done, term, infos, boot = self._step_envs(actions)
             if len(boot):
-                fobs = obs_to_tensors(
-                    {k: np.stack([infos["final_obs"][i][k] for i in boot]) for k in pol.obs_keys}
-                )
+                fobs = self._final_obs(infos, boot)
                 _, v_final, h_final = pol.step(fobs, out["h"][boot], torch.ones(len(boot)))
                 rewards[boot] += gamma * v_final
                 # the task stream: Φ(final) is the held Φ, plus the bootstrap γ V_task(final)
                 vt = pol.task_critic(h_final).squeeze(-1)
                 st.task_rewards[t, boot] += torch.as_tensor(
                     gamma * phi[boot], dtype=torch.float32) + gamma * vt
-            st.rewards[t] = rewards
-            st.dones[t] = torch.as_tensor(done, dtype=torch.float32)
-            for i in np.nonzero(done)[0]:
-                ep = finished_episode_metrics(infos, int(i))
-                ep["return"] = float(self._ep_return[i])
-                ep["terminated"] = float(term[i])
-                episodes.append(ep)
-                self._ep_return[i] = 0.0
-                self._ep_steps[i] = 0
-                self._phi[i] = 0.0
-            self._obs = obs_to_tensors(obs)
-            self._labels = privileged_labels(infos, N)
+            ended = self._end_step(t, obs, rewards, done, term, infos, out["h"], episodes)
+            self._phi[ended] = 0.0
             self._infos = infos
-            self._h = out["h"]
-            self._masks = torch.as_tensor(1.0 - done.astype(np.float32))
         out = self.acting.step(self._obs, self._h, self._masks, self._ep_steps, q)
         cont = (1.0 - st.dones[-1]).numpy()
         st.task_rewards[-1] += torch.as_tensor(gamma * self._potential(out) * cont,

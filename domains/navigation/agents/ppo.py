@@ -288,18 +288,60 @@ class PPOTrainer:
     def _progress(self) -> float:
         return self.update_idx / self.total_updates if self.cfg.linear_decay else 0.0
 
+    def _insert_inputs(self, t: int) -> None:
+        """Store step ``t``'s observation, masks and privileged labels (the auxiliary targets)."""
+        st = self.storage
+        st.insert_obs(t, self._obs, self._masks)
+        valid, seen, direction, dist = self._labels
+        st.aux_valid[t], st.aux_seen[t] = valid, seen
+        st.aux_direction[t], st.aux_distance[t] = direction, dist
+
+    def _step_envs(self, actions: Tensor) -> tuple[Any, Tensor, np.ndarray, np.ndarray,
+                                                   dict[str, Any], np.ndarray]:
+        """Step every env and count the step into the running episodes: (obs, rewards, done,
+        terminated, infos, boot), ``boot`` the envs cut by the step limit (to bootstrap)."""
+        obs, rew, term, trunc, infos = self.envs.step(actions.numpy())
+        rewards = torch.as_tensor(np.asarray(rew, dtype=np.float32))
+        done = np.logical_or(term, trunc)
+        self._ep_return += np.asarray(rew, dtype=np.float64)
+        self._ep_steps += 1
+        boot = np.nonzero(np.logical_and(trunc, np.logical_not(term)))[0]
+        return obs, rewards, done, term, infos, boot
+
+    def _final_obs(self, infos: dict[str, Any], boot: np.ndarray) -> dict[str, Tensor]:
+        """The true final observations of the envs ``boot`` (the vector env has reset them)."""
+        return obs_to_tensors({k: np.stack([infos["final_obs"][i][k] for i in boot])
+                               for k in self.policy.obs_keys})
+
+    def _end_step(self, t: int, obs: Any, rewards: Tensor, done: np.ndarray, term: np.ndarray,
+                  infos: dict[str, Any], h: Tensor, episodes: list[dict[str, float]]) -> np.ndarray:
+        """Store step ``t``'s rewards and dones, log the episodes that ended (returned, as env
+        indices) and carry the next observation, labels, hidden state and masks."""
+        st = self.storage
+        st.rewards[t] = rewards
+        st.dones[t] = torch.as_tensor(done, dtype=torch.float32)
+        ended = np.nonzero(done)[0]
+        for i in ended:
+            ep = finished_episode_metrics(infos, int(i))
+            ep["return"] = float(self._ep_return[i])
+            ep["terminated"] = float(term[i])
+            episodes.append(ep)
+            self._ep_return[i] = 0.0
+            self._ep_steps[i] = 0
+        self._obs = obs_to_tensors(obs)
+        self._labels = privileged_labels(infos, len(done))
+        self._h = h
+        self._masks = torch.as_tensor(1.0 - done.astype(np.float32))
+        return ended
+
     @torch.no_grad()
     def collect(self) -> list[dict[str, float]]:
         """Fill the storage with one rollout; return the metrics of episodes that ended in it."""
         st, cfg, pol = self.storage, self.cfg, self.policy
-        N = cfg.num_envs
         episodes: list[dict[str, float]] = []
         st.h0.copy_(self._h)
         for t in range(cfg.rollout_len):
-            st.insert_obs(t, self._obs, self._masks)
-            valid, seen, direction, dist = self._labels
-            st.aux_valid[t], st.aux_seen[t] = valid, seen
-            st.aux_direction[t], st.aux_distance[t] = direction, dist
+            self._insert_inputs(t)
             logits, values, h_new = pol.step(
                 {k: self._obs[k] for k in pol.obs_keys}, self._h, self._masks
             )
@@ -308,32 +350,13 @@ class PPOTrainer:
             logp = torch.log_softmax(logits, -1).gather(-1, actions[:, None].to(logits.device))
             st.logprobs[t] = logp[:, 0].cpu()
             st.values[t] = values.cpu()
-            obs, rew, term, trunc, infos = self.envs.step(actions.numpy())
-            rewards = torch.as_tensor(np.asarray(rew, dtype=np.float32))
-            done = np.logical_or(term, trunc)
-            self._ep_return += np.asarray(rew, dtype=np.float64)
-            self._ep_steps += 1
-            boot = np.nonzero(np.logical_and(trunc, np.logical_not(term)))[0]
+            obs, rewards, done, term, infos, boot = self._step_envs(actions)
             if len(boot):
                 # bootstrap a step-limit truncation with the value of the true final observation
-                fobs = obs_to_tensors(
-                    {k: np.stack([infos["final_obs"][i][k] for i in boot]) for k in pol.obs_keys}
-                )
-                _, v_final, _ = pol.step(fobs, h_new[boot], torch.ones(len(boot)))
+                _, v_final, _ = pol.step(self._final_obs(infos, boot), h_new[boot],
+                                         torch.ones(len(boot)))
                 rewards[boot] += cfg.gamma * v_final.cpu()
-            st.rewards[t] = rewards
-            st.dones[t] = torch.as_tensor(done, dtype=torch.float32)
-            for i in np.nonzero(done)[0]:
-                ep = finished_episode_metrics(infos, int(i))
-                ep["return"] = float(self._ep_return[i])
-                ep["terminated"] = float(term[i])
-                episodes.append(ep)
-                self._ep_return[i] = 0.0
-                self._ep_steps[i] = 0
-            self._obs = obs_to_tensors(obs)
-            self._labels = privileged_labels(infos, N)
-            self._h = h_new
-            self._masks = torch.as_tensor(1.0 - done.astype(np.float32))
+            self._end_step(t, obs, rewards, done, term, infos, h_new, episodes)
         _, last_v, _ = pol.step({k: self._obs[k] for k in pol.obs_keys}, self._h, self._masks)
         st.last_value.copy_(last_v)
         st.compute_returns(cfg.gamma, cfg.gae_lambda)
